@@ -1,0 +1,22 @@
+"""Files shipped with the package: classic-control experts and their K = 10 demonstrations."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+ASSETS = Path(__file__).parent / "assets"
+
+
+def expert_path(task: str) -> Path:
+    """Folder of the shipped expert policy of `task` (policy_io format)."""
+    return ASSETS / "experts" / task
+
+
+def demos_path(task: str) -> Path:
+    """The shipped demonstrations of `task` (data.py format)."""
+    path = ASSETS / "demos" / f"{task}.npz"
+    if not path.exists():
+        shipped = sorted(p.stem for p in (ASSETS / "demos").glob("*.npz"))
+        raise FileNotFoundError(f"no demonstrations are shipped for {task!r} (shipped: {', '.join(shipped) or 'none'});"
+                                f" make them with `simile-jax expert` and `simile-jax demos`, then pass --demos")
+    return path

@@ -1,0 +1,110 @@
+"""Behavioural cloning: maximum likelihood of the expert's actions, MLP or LSTM policy.
+
+The MLP fits `pi(a_t | s_t)` on minibatches of steps; the LSTM fits `pi(a_t | s_t, history)` on
+whole trajectories, time-major `[T_max, K]`, so it sees each episode from its start. Observations
+are normalised by the train split's statistics, which the returned policy keeps. Early stopping:
+the held-out negative log-likelihood on the test split is measured every `eval_every` steps and
+the parameters with the best one are returned.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import flax.struct
+import jax
+import jax.numpy as jnp
+import optax
+
+from simile_jax import networks, normalizer, rollout
+
+
+def _static(default):
+    return flax.struct.field(pytree_node=False, default=default)
+
+
+@flax.struct.dataclass
+class BCConfig:
+    policy: str = _static("mlp")  # "mlp" or "lstm"
+    hidden_size: int = _static(100)  # units per layer / LSTM units
+    num_steps: int = _static(2000)  # optimiser steps
+    batch_size: int = _static(128)  # steps per minibatch (MLP); the LSTM uses all train trajectories
+    eval_every: int = _static(50)  # optimiser steps between held-out evaluations
+    eval_episodes: int = _static(16)  # final evaluation episodes on the true reward
+    learning_rate: float = 1e-3  # Adam
+
+
+class Sequences(flax.struct.PyTreeNode):
+    """Demonstrations time-major for the policy: obs [T, K, O] (normalised), action, prev_action, reset, mask [T, K]."""
+
+    obs: jax.Array
+    action: jax.Array
+    prev_action: jax.Array
+    reset: jax.Array
+    mask: jax.Array
+
+
+def to_sequences(demos, stats: normalizer.RunningStats) -> Sequences:
+    """Trajectory-major `Demos` (data.py) as time-major, normalised policy inputs."""
+    obs = jnp.swapaxes(normalizer.normalize(stats, jnp.asarray(demos.obs)), 0, 1)
+    action = jnp.swapaxes(jnp.asarray(demos.actions), 0, 1)
+    prev_action = jnp.concatenate([jnp.zeros_like(action[:1]), action[:-1]], axis=0)
+    mask = jnp.swapaxes(jnp.asarray(demos.mask, jnp.float32), 0, 1)
+    reset = jnp.zeros_like(mask).at[0].set(1.0)
+    return Sequences(obs, action, prev_action, reset, mask)
+
+
+def make_bc(config: BCConfig, env, train_demos, test_demos):
+    """A pure `train(key) -> ((params, obs_stats), metrics)` for behavioural cloning."""
+    policy = networks.make_policy(config.policy, env.observation_size, env.action_size, env.discrete,
+                                  config.hidden_size)
+    stats = normalizer.update_stats(normalizer.init_stats(env.observation_size), jnp.asarray(train_demos.obs),
+                                    jnp.asarray(train_demos.mask))
+    train_seq, test_seq = to_sequences(train_demos, stats), to_sequences(test_demos, stats)
+    optimizer = optax.adam(config.learning_rate)
+    dist = policy.distribution
+
+    def nll(params, seq: Sequences, step_weights=None):
+        d = policy.sequence(params, policy.initial_carry(seq.obs.shape[1]), seq.obs, seq.prev_action, seq.reset)
+        weights = seq.mask if step_weights is None else seq.mask * step_weights
+        return -jnp.sum(dist.log_prob(d, seq.action) * weights) / jnp.maximum(jnp.sum(weights), 1.0)
+
+    def loss(params, key):
+        if policy.recurrent:
+            return nll(params, train_seq)
+        # MLP: a minibatch of real steps, drawn uniformly
+        flat_mask = train_seq.mask.reshape(-1)
+        idx = jax.random.choice(key, flat_mask.shape[0], (config.batch_size,), p=flat_mask / flat_mask.sum())
+        counts = jnp.zeros_like(flat_mask).at[idx].add(1.0).reshape(train_seq.mask.shape)
+        return nll(params, train_seq, counts)
+
+    def train(key):
+        key_init, key_steps, key_eval = jax.random.split(key, 3)
+        params = policy.init(key_init)
+
+        def block(carry, key_block):
+            params, opt_state, best_params, best_nll = carry
+
+            def one_step(carry, key_step):
+                params, opt_state = carry
+                value, grads = jax.value_and_grad(loss)(params, key_step)
+                updates, opt_state = optimizer.update(grads, opt_state, params)
+                return (optax.apply_updates(params, updates), opt_state), value
+
+            (params, opt_state), train_nll = jax.lax.scan(one_step, (params, opt_state),
+                                                          jax.random.split(key_block, config.eval_every))
+            test_nll = nll(params, test_seq)
+            better = test_nll < best_nll
+            best_params = jax.tree.map(lambda new, old: jnp.where(better, new, old), params, best_params)
+            best_nll = jnp.where(better, test_nll, best_nll)
+            return (params, opt_state, best_params, best_nll), {"train_nll": train_nll[-1], "test_nll": test_nll}
+
+        num_blocks = max(config.num_steps // config.eval_every, 1)
+        carry = (params, optimizer.init(params), params, jnp.inf)
+        (_, _, best, best_nll), curve = jax.lax.scan(block, carry, jax.random.split(key_steps, num_blocks))
+        returns = rollout.evaluate(env, policy, best, stats, key_eval, config.eval_episodes)
+        metrics = {"curve": curve, "best_test_nll": best_nll,
+                   "eval/return_mean": jnp.mean(returns), "eval/return_std": jnp.std(returns)}
+        return (best, stats), metrics
+
+    return policy, train

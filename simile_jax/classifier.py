@@ -1,0 +1,191 @@
+"""The learned signal of imitation: GAIL's discriminator and vanilla IRL's reward network.
+
+Both are a `networks.Classifier` (per-step output `h_t` over windows of `(s, a)` pairs, MLP or
+LSTM) trained on windows of expert steps against windows of the current policy's steps, and both
+give the policy a per-step reward. Each is a learner in the optax style: `init(key) -> state`,
+`update(state, expert, policy) -> (state, metrics)`, plus `reward(state, policy) -> [W, N]`.
+
+Sign conventions (docs/simile.md):
+- GAIL: `D = sigmoid(h)` is the probability of "expert". The discriminator minimises the
+  logistic loss with expert label 1. The policy's reward is `-log(1 - D) = softplus(h) > 0`
+  (`reward_form="positive"`, for tasks that end on failure) or `log D = -softplus(-h) < 0`
+  (`"negative"`, for tasks that end on success: MountainCar, Acrobot).
+- IRL (Algorithm 1): `R = r_max * tanh(h)`; the reward net minimises
+  `mean R(policy steps) - mean R(expert steps)` (the paper's total-reward gap, per step), with
+  decoupled weight decay. What keeps it stable: the tanh bound, the weight decay, a small
+  learning rate and few steps per iteration (docs/simile.md).
+- `fusion="adaboost"`: the loss trains the AdaBoost-fused score of each window (adaboost.py)
+  and the policy's per-step rewards are weighted by the normalised `alpha_t`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import optax
+
+from simile_jax import adaboost
+from simile_jax.networks import Classifier
+
+FUSIONS = ("none", "adaboost")
+REWARD_FORMS = ("positive", "negative")
+
+
+class SequenceBatch(NamedTuple):
+    """N windows of W steps: obs [W, N, O] (normalised), action [W, N] or [W, N, A], reset/mask [W, N]."""
+
+    obs: jax.Array
+    action: jax.Array
+    reset: jax.Array
+    mask: jax.Array
+
+
+class ClassifierState(NamedTuple):
+    params: Any
+    opt_state: Any
+    alphas: jax.Array  # [W] AdaBoost weights from the last update (ones when fusion is "none")
+
+
+class ClassifierLearner(NamedTuple):
+    init: Callable[[jax.Array], ClassifierState]
+    update: Callable[[ClassifierState, SequenceBatch, SequenceBatch], tuple[ClassifierState, dict]]
+    reward: Callable[[ClassifierState, SequenceBatch], jax.Array]
+
+
+def _scores(classifier: Classifier, params, batch: SequenceBatch) -> jax.Array:
+    carry = classifier.initial_carry(batch.obs.shape[1])
+    return classifier.sequence(params, carry, batch.obs, batch.action, batch.reset)
+
+
+def _masked_mean(x, mask):
+    return jnp.sum(x * mask) / jnp.maximum(jnp.sum(mask), 1.0)
+
+
+def _alphas(fusion: str, expert_scores, policy_scores, expert: SequenceBatch, policy: SequenceBatch):
+    window = expert_scores.shape[0]
+    if fusion == "none":
+        return jnp.ones((window,), jnp.float32)
+    scores = jnp.concatenate([expert_scores, policy_scores], axis=1)
+    labels = jnp.concatenate([jnp.ones(expert_scores.shape[1]), -jnp.ones(policy_scores.shape[1])])
+    mask = jnp.concatenate([expert.mask, policy.mask], axis=1)
+    return adaboost.adaboost_alphas(scores, labels, mask)
+
+
+def _check(fusion, reward_form=None):
+    if fusion not in FUSIONS:
+        raise ValueError(f"unknown fusion {fusion!r}; expected one of {FUSIONS}")
+    if reward_form is not None and reward_form not in REWARD_FORMS:
+        raise ValueError(f"unknown reward_form {reward_form!r}; expected one of {REWARD_FORMS}")
+
+
+def _learner(classifier, window, optimizer, num_steps, loss_fn, reward_fn) -> ClassifierLearner:
+    """Shared plumbing: `num_steps` full-batch optimiser steps on `loss_fn`, then fresh alphas."""
+
+    def init(key):
+        params = classifier.init(key)
+        return ClassifierState(params, optimizer.init(params), jnp.ones((window,), jnp.float32))
+
+    def update(state, expert, policy):
+        def one_step(carry, _):
+            params, opt_state = carry
+            (loss, metrics), grads = jax.value_and_grad(loss_fn, has_aux=True)(params, expert, policy)
+            updates, opt_state = optimizer.update(grads, opt_state, params)
+            metrics["grad_norm"] = optax.global_norm(grads)
+            return (optax.apply_updates(params, updates), opt_state), metrics
+
+        (params, opt_state), metrics = jax.lax.scan(one_step, (state.params, state.opt_state), None, num_steps)
+        metrics = jax.tree.map(lambda x: x[-1], metrics)
+        _, alphas = loss_fn(params, expert, policy, return_alphas=True)
+        return ClassifierState(params, opt_state, alphas), metrics
+
+    def reward(state, policy):
+        scores = _scores(classifier, state.params, policy)
+        return reward_fn(scores) * adaboost.step_weights(state.alphas)[:, None]
+
+    return ClassifierLearner(init, update, reward)
+
+
+def make_gail(classifier: Classifier, window: int, learning_rate, num_steps: int = 1,
+              fusion: str = "none", reward_form: str = "positive", weight_decay=0.0) -> ClassifierLearner:
+    """GAIL's discriminator (Algorithm 2): logistic regression, expert (label 1) against policy."""
+    _check(fusion, reward_form)
+    optimizer = optax.adamw(learning_rate, weight_decay=weight_decay)
+
+    def loss_fn(params, expert, policy, return_alphas=False):
+        h_e, h_p = _scores(classifier, params, expert), _scores(classifier, params, policy)
+        alphas = _alphas(fusion, h_e, h_p, expert, policy)
+        if return_alphas:
+            return None, alphas
+        if fusion == "adaboost":
+            f_e, f_p = adaboost.fuse(h_e, alphas, expert.mask), adaboost.fuse(h_p, alphas, policy.mask)
+            loss = jnp.mean(jax.nn.softplus(-f_e)) + jnp.mean(jax.nn.softplus(f_p))
+        else:
+            loss = _masked_mean(jax.nn.softplus(-h_e), expert.mask) + _masked_mean(jax.nn.softplus(h_p), policy.mask)
+        metrics = {
+            "loss": loss,
+            "expert_accuracy": _masked_mean(h_e > 0, expert.mask),
+            "policy_accuracy": _masked_mean(h_p < 0, policy.mask),
+            "nonfinite": jnp.sum(~jnp.isfinite(h_e)) + jnp.sum(~jnp.isfinite(h_p)),
+        }
+        return loss, metrics
+
+    def reward_fn(scores):
+        return jax.nn.softplus(scores) if reward_form == "positive" else -jax.nn.softplus(-scores)
+
+    return _learner(classifier, window, optimizer, num_steps, loss_fn, reward_fn)
+
+
+def make_irl(classifier: Classifier, window: int, learning_rate, num_steps: int = 1,
+             fusion: str = "none", r_max=1.0, weight_decay=1e-3) -> ClassifierLearner:
+    """Vanilla IRL's reward network (Algorithm 1): `R = r_max * tanh(h)`, minimising the reward gap."""
+    _check(fusion)
+    optimizer = optax.adamw(learning_rate, weight_decay=weight_decay)
+
+    def loss_fn(params, expert, policy, return_alphas=False):
+        r_e = r_max * jnp.tanh(_scores(classifier, params, expert))
+        r_p = r_max * jnp.tanh(_scores(classifier, params, policy))
+        alphas = _alphas(fusion, r_e, r_p, expert, policy)
+        if return_alphas:
+            return None, alphas
+        if fusion == "adaboost":
+            gap = jnp.mean(adaboost.fuse(r_p, alphas, policy.mask)) - jnp.mean(adaboost.fuse(r_e, alphas, expert.mask))
+        else:
+            gap = _masked_mean(r_p, policy.mask) - _masked_mean(r_e, expert.mask)
+        metrics = {
+            "loss": gap,
+            "expert_accuracy": _masked_mean(r_e > 0, expert.mask),
+            "policy_accuracy": _masked_mean(r_p < 0, policy.mask),
+            "nonfinite": jnp.sum(~jnp.isfinite(r_e)) + jnp.sum(~jnp.isfinite(r_p)),
+        }
+        return gap, metrics
+
+    def reward_fn(scores):
+        return r_max * jnp.tanh(scores)
+
+    return _learner(classifier, window, optimizer, num_steps, loss_fn, reward_fn)
+
+
+def sample_expert_windows(key: jax.Array, obs: jax.Array, actions: jax.Array, lengths: jax.Array,
+                          window: int, num_windows: int) -> SequenceBatch:
+    """`num_windows` random windows of `window` steps from expert trajectories, time-major.
+
+    Args:
+      obs: [K, T_max + window, O] (already normalised, zero-padded by at least `window` steps).
+      actions: [K, T_max + window] or [K, T_max + window, A].
+      lengths: [K] real lengths.
+    Each window starts uniformly in `[0, max(length - window, 0)]` of a uniformly drawn
+    trajectory; steps past the trajectory's end are masked out. The carry resets at the start.
+    """
+    key_traj, key_start = jax.random.split(key)
+    k = jax.random.randint(key_traj, (num_windows,), 0, lengths.shape[0])
+    max_start = jnp.maximum(lengths[k] - window, 0)
+    start = jnp.floor(jax.random.uniform(key_start, (num_windows,)) * (max_start + 1)).astype(jnp.int32)
+    t = start[None, :] + jnp.arange(window)[:, None]  # [W, N]
+    batch_obs = obs[k[None, :], t]
+    batch_action = actions[k[None, :], t]
+    mask = (t < lengths[k][None, :]).astype(jnp.float32)
+    reset = jnp.zeros((window, num_windows), jnp.float32).at[0].set(1.0)
+    return SequenceBatch(batch_obs, batch_action, reset, mask)

@@ -1,0 +1,280 @@
+"""`simile-jax`: the command line.
+
+    simile-jax compare   [--env cartpole] [--seeds 3]          the main job: a Table 1 row on the CPU
+    simile-jax expert    --env NAME --out DIR                  TRPO on the true reward
+    simile-jax eval      --policy DIR --env NAME|gymnasium:ID  true return of a saved policy
+    simile-jax demos     --env NAME --expert DIR --trajectories K --out FILE.npz
+    simile-jax train     --env NAME --method gail|irl|bc [--simile] --seeds N --demos FILE --out DIR
+
+A mistake of the user's (unknown task, bad file, existing output folder, bad option) prints one
+line on stderr and exits with status 2; nothing is deleted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+EXIT_USAGE = 2
+
+
+class UsageError(Exception):
+    """A mistake of the user's: printed as one line, exit status 2."""
+
+
+def _positive_int(text):
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
+    return value
+
+
+def _build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="simile-jax", description=__doc__.split("\n\n")[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("compare", help="the main job: BC, IRL, IRL+SIMILE, GAIL, GAIL+SIMILE beside Table 1")
+    p.add_argument("--env", default="cartpole")
+    p.add_argument("--seeds", type=_positive_int, default=3)
+    p.add_argument("--iterations", type=_positive_int, default=None, help="imitation iterations (task default)")
+    p.add_argument("--methods", nargs="+", default=None, help="subset of bc irl irl+simile gail gail+simile")
+    p.add_argument("--demos", default=None, help="demonstrations (default: the shipped ones)")
+    p.add_argument("--out", default=None, help="write each method's results under this folder")
+    p.add_argument("--overwrite", action="store_true")
+
+    p = sub.add_parser("expert", help="train an expert by TRPO on the true reward")
+    p.add_argument("--env", required=True)
+    p.add_argument("--out", required=True)
+    p.add_argument("--iterations", type=_positive_int, default=None)
+    p.add_argument("--num-envs", type=_positive_int, default=None)
+    p.add_argument("--episode-length", type=_positive_int, default=None,
+                   help="time limit while training (evaluation always uses the task's own)")
+    p.add_argument("--policy", choices=["mlp", "lstm"], default="mlp")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--eval-episodes", type=_positive_int, default=100)
+
+    p = sub.add_parser("eval", help="true return of a saved policy")
+    p.add_argument("--policy", required=True)
+    p.add_argument("--env", required=True, help="a task name, or gymnasium:ENV_ID for gymnasium's own env")
+    p.add_argument("--episodes", type=_positive_int, default=50)
+    p.add_argument("--max-steps", type=_positive_int, default=None, help="episode limit in gymnasium")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--deterministic", action="store_true", help="take the mode, not a sample")
+
+    p = sub.add_parser("demos", help="sample expert demonstrations")
+    p.add_argument("--env", required=True)
+    p.add_argument("--expert", required=True)
+    p.add_argument("--trajectories", type=_positive_int, required=True)
+    p.add_argument("--out", required=True)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--overwrite", action="store_true")
+
+    p = sub.add_parser("train", help="imitate demonstrations with GAIL, IRL or BC")
+    p.add_argument("--env", required=True)
+    p.add_argument("--method", required=True, help="gail, irl or bc; or an ablation such as gail+lstm-policy")
+    simile = p.add_mutually_exclusive_group()
+    simile.add_argument("--simile", dest="simile", action="store_true", default=False)
+    simile.add_argument("--no-simile", dest="simile", action="store_false")
+    p.add_argument("--seeds", type=_positive_int, default=1)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--demos", required=True)
+    p.add_argument("--out", required=True)
+    p.add_argument("--iterations", type=_positive_int, default=None)
+    p.add_argument("--num-envs", type=_positive_int, default=None)
+    p.add_argument("--overwrite", action="store_true")
+    return parser
+
+
+def _load_demos(path, env):
+    from simile_jax import data
+
+    return data.load_demos(path, task=env)
+
+
+def _method_name(method: str, simile: bool) -> str:
+    return method + "+simile" if simile and "+" not in method else method
+
+
+def cmd_expert(args) -> None:
+    import jax
+    import numpy as np
+
+    from simile_jax import envs, expert, methods, networks, policy_io, rollout, runner, train
+
+    out = Path(args.out)
+    if (out / "policy.json").exists():
+        raise UsageError(f"{out} already holds an expert; choose another --out")
+    eval_env = envs.make(args.env)
+    train_env = envs.make(args.env, **({"episode_length": args.episode_length} if args.episode_length else {}))
+    defaults = methods.TASK_DEFAULTS[args.env]
+    iterations = args.iterations or defaults.expert_iterations
+    eval_every = max(1, min(10, iterations))
+    iterations = -(-iterations // eval_every) * eval_every
+    config = train.TrainConfig(method="rl", policy=args.policy, num_envs=args.num_envs or defaults.num_envs,
+                               rollout_length=defaults.rollout_length, num_iterations=iterations,
+                               eval_every=eval_every)
+    print(f"expert: TRPO on the true reward of {args.env}, {iterations} iterations of "
+          f"{config.num_envs} x {config.rollout_length} steps")
+    t0 = time.time()
+    state, _ = runner.run_training(config, train_env, None, seeds=1, seed=args.seed)
+    state = jax.tree.map(lambda x: x[0], state)
+    policy = networks.make_policy(args.policy, eval_env.observation_size, eval_env.action_size, eval_env.discrete,
+                                  config.hidden_size)
+    returns = np.asarray(jax.jit(lambda p, s, k: rollout.evaluate(eval_env, policy, p, s, k, args.eval_episodes))(
+        state.policy_params, state.obs_stats, jax.random.key(args.seed + 1)))
+    rand_mean, rand_std = expert.random_score(eval_env, jax.random.key(args.seed + 2))
+    evaluation = {"task": args.env, "episodes": args.eval_episodes, "return_mean": float(returns.mean()),
+                  "return_std": float(returns.std()), "random_return_mean": rand_mean,
+                  "random_return_std": rand_std, "train_episode_length": train_env.episode_length,
+                  "iterations": iterations, "wall_seconds": time.time() - t0,
+                  "environment": runner.environment_info()}
+    policy_io.save_policy(out, state.policy_params, state.obs_stats, task=args.env, kind=args.policy,
+                          hidden_size=config.hidden_size, observation_size=eval_env.observation_size,
+                          action_size=eval_env.action_size, discrete=eval_env.discrete,
+                          extra={"trained_by": "trpo", "iterations": iterations})
+    (out / "evaluation.json").write_text(json.dumps(evaluation, indent=2))
+    print(json.dumps({k: evaluation[k] for k in ("task", "episodes", "return_mean", "return_std")}))
+
+
+def evaluate_in_gymnasium(policy, params, obs_stats, env_id: str, episodes: int, seed: int, max_steps=None,
+                          deterministic=False):
+    """True returns of the policy in gymnasium's own environment `env_id` (numpy loop)."""
+    import gymnasium
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from simile_jax import normalizer
+
+    kwargs = {"max_episode_steps": max_steps} if max_steps else {}
+    genv = gymnasium.make(env_id, **kwargs)
+    step = jax.jit(policy.step)
+    key = jax.random.key(seed)
+    discrete = policy.distribution.discrete
+    returns = []
+    for episode in range(episodes):
+        obs, _ = genv.reset(seed=seed + episode)
+        carry = policy.initial_carry(1)
+        prev = jnp.zeros((1,), jnp.int32) if discrete else jnp.zeros((1, params["head"]["bias"].shape[0]))
+        reset = jnp.ones((1,))
+        total, finished = 0.0, False
+        while not finished:
+            key, key_act = jax.random.split(key)
+            x = normalizer.normalize(obs_stats, jnp.asarray(obs, jnp.float32)[None])
+            carry, dist_params = step(params, carry, x, prev, reset)
+            action = policy.distribution.mode(dist_params) if deterministic else \
+                policy.distribution.sample(key_act, dist_params)
+            act = int(action[0]) if discrete else np.clip(np.asarray(action[0]), -1, 1)
+            obs, reward, terminated, truncated, _ = genv.step(act)
+            total += float(reward)
+            finished = terminated or truncated
+            prev, reset = action, jnp.zeros((1,))
+        returns.append(total)
+    return np.asarray(returns)
+
+
+def cmd_eval(args) -> None:
+    import jax
+    import numpy as np
+
+    from simile_jax import envs, policy_io, rollout
+
+    policy, params, stats, meta = policy_io.load_policy(args.policy)
+    if args.env.startswith("gymnasium:"):
+        env_id = args.env.split(":", 1)[1]
+        returns = evaluate_in_gymnasium(policy, params, stats, env_id, args.episodes, args.seed, args.max_steps,
+                                        args.deterministic)
+    else:
+        overrides = {"episode_length": args.max_steps} if args.max_steps else {}
+        env = envs.make(args.env, **overrides)
+        if meta["task"] != env.name:
+            raise UsageError(f"{args.policy} holds a policy for {meta['task']!r}, not {args.env!r}")
+        fn = jax.jit(lambda p, s, k: rollout.evaluate(env, policy, p, s, k, args.episodes, args.deterministic))
+        returns = np.asarray(fn(params, stats, jax.random.key(args.seed)))
+    print(json.dumps({"policy": str(args.policy), "env": args.env, "episodes": args.episodes,
+                      "return_mean": float(returns.mean()), "return_std": float(returns.std())}))
+
+
+def cmd_demos(args) -> None:
+    import jax
+
+    from simile_jax import data, envs, expert, policy_io
+
+    out = Path(args.out)
+    if out.exists() and not args.overwrite:
+        raise UsageError(f"{out} exists; pass --overwrite to replace it or choose another --out")
+    env = envs.make(args.env)
+    policy, params, stats, meta = policy_io.load_policy(args.expert, task=env.name)
+    demos = expert.sample_demos(env, policy, params, stats, jax.random.key(args.seed), args.trajectories, args.seed,
+                                expert_dir=str(args.expert))
+    data.save_demos(out, demos, overwrite=args.overwrite)
+    print(json.dumps({"out": str(out), "trajectories": args.trajectories,
+                      "return_mean": demos.metadata["expert_score_mean"],
+                      "return_std": demos.metadata["expert_score_std"]}))
+
+
+def cmd_train(args) -> None:
+    from simile_jax import envs, methods, runner
+
+    env = envs.make(args.env)
+    demos = _load_demos(args.demos, env)
+    method = _method_name(args.method, args.simile)
+    if method not in methods.METHOD_NAMES:
+        raise UsageError(f"unknown method {method!r}; expected one of {', '.join(methods.METHOD_NAMES)}")
+    out = runner.prepare_output(Path(args.out), args.overwrite)
+    if method.startswith("bc"):
+        summary = runner.train_bc(args.env, env, demos, args.seeds, out, simile=method == "bc+simile",
+                                  seed=args.seed)
+    else:
+        summary = runner.train_imitation(args.env, method, env, demos, args.seeds, out, seed=args.seed,
+                                         num_iterations=args.iterations, num_envs=args.num_envs)
+    print(json.dumps({k: summary[k] for k in ("task", "method", "seeds", "final_return")}))
+
+
+def cmd_compare(args) -> None:
+    from simile_jax import assets, envs, methods, report, runner
+
+    env = envs.make(args.env)
+    demos = _load_demos(args.demos or assets.demos_path(args.env), env)
+    chosen = args.methods or list(methods.TABLE1_METHODS)
+    for m in chosen:
+        if m not in methods.METHOD_NAMES:
+            raise UsageError(f"unknown method {m!r}; expected among {', '.join(methods.TABLE1_METHODS)}")
+    root = runner.prepare_output(Path(args.out), args.overwrite) if args.out else None
+    print(f"compare on {args.env}: {', '.join(chosen)}; {args.seeds} seeds each, vmapped in one program")
+    results = {}
+    for m in chosen:
+        out = (root / m) if root else None
+        if out:
+            out.mkdir(exist_ok=True)
+        print(f"{m}:")
+        if m.startswith("bc"):
+            results[m] = runner.train_bc(args.env, env, demos, args.seeds, out, simile=m == "bc+simile")
+        else:
+            results[m] = runner.train_imitation(args.env, m, env, demos, args.seeds, out,
+                                                num_iterations=args.iterations)
+    print()
+    print(report.table1_row(args.env, results))
+
+
+def main(argv=None) -> int:
+    parser = _build_parser()
+    args = parser.parse_args(argv)
+    handlers = {"compare": cmd_compare, "expert": cmd_expert, "eval": cmd_eval, "demos": cmd_demos,
+                "train": cmd_train}
+    from simile_jax import data, policy_io
+
+    try:
+        handlers[args.command](args)
+    except (UsageError, FileExistsError, FileNotFoundError, data.DemoFormatError, policy_io.PolicyFileError,
+            ValueError) as err:
+        print(f"simile-jax {args.command}: error: {err}", file=sys.stderr)
+        return EXIT_USAGE
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,68 @@
+"""Experts (TRPO on the true reward) and the demonstrations sampled from them."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from simile_jax import data, rollout
+
+
+def sample_trajectories(env, policy, params, obs_stats, key, num_trajectories: int, deterministic: bool = False):
+    """The first whole episode of each of `num_trajectories` fresh envs under the policy.
+
+    Returns per-trajectory numpy lists: obs [T_k, O], actions [T_k] or [T_k, A], rewards [T_k].
+    """
+    key_reset, key_run = jax.random.split(key)
+    state = rollout.init_rollout_state(env, policy, key_reset, num_trajectories)
+    run = jax.jit(lambda s, k: rollout.rollout(env, policy, params, obs_stats, s, k, env.episode_length,
+                                               deterministic)[1])
+    traj = jax.device_get(run(state, key_run))
+    done = np.asarray(traj.done) > 0
+    obs_list, action_list, reward_list = [], [], []
+    for k in range(num_trajectories):
+        ends = np.flatnonzero(done[:, k])
+        length = int(ends[0]) + 1 if ends.size else env.episode_length
+        obs_list.append(np.asarray(traj.obs[:length, k], np.float32))
+        action_list.append(np.asarray(traj.action[:length, k]))
+        reward_list.append(np.asarray(traj.true_reward[:length, k], np.float64))
+    return obs_list, action_list, reward_list
+
+
+def sample_demos(env, policy, params, obs_stats, key, num_trajectories: int, seed: int,
+                 deterministic: bool = False, **extra) -> data.Demos:
+    """`num_trajectories` expert demonstrations of `env` as validated `Demos`."""
+    obs_list, action_list, reward_list = sample_trajectories(env, policy, params, obs_stats, key,
+                                                             num_trajectories, deterministic)
+    returns = np.array([r.sum() for r in reward_list])
+    meta = data.make_metadata(task=env.name, episode_length=env.episode_length,
+                              observation_size=env.observation_size, action_size=env.action_size,
+                              discrete=env.discrete, expert_score_mean=float(returns.mean()),
+                              expert_score_std=float(returns.std()), seed=seed,
+                              deterministic=deterministic, **extra)
+    return data.demos_from_arrays(obs_list, action_list, reward_list, meta, max_length=env.episode_length)
+
+
+def random_score(env, key, num_episodes: int = 100) -> tuple[float, float]:
+    """Mean and std of the true return of a uniformly random policy (the normalised score's 0)."""
+
+    def act(key):
+        if env.discrete:
+            return jax.random.randint(key, (num_episodes,), 0, env.action_size)
+        return jax.random.uniform(key, (num_episodes, env.action_size), minval=-1.0, maxval=1.0)
+
+    def run(key):
+        key_reset, key_steps = jax.random.split(key)
+        state = jax.vmap(env.reset)(jax.random.split(key_reset, num_episodes))
+
+        def body(state, key_t):
+            state = jax.vmap(env.step)(state, act(key_t))
+            return state, (state.done, state.last_return)
+
+        _, (done, last_return) = jax.lax.scan(body, state, jax.random.split(key_steps, env.episode_length))
+        first = jnp.argmax(done, axis=0)
+        return jnp.take_along_axis(last_return, first[None], axis=0)[0]
+
+    returns = np.asarray(jax.jit(run)(key))
+    return float(returns.mean()), float(returns.std())

@@ -1,0 +1,55 @@
+"""The paper's methods and SIMILE's ablations as named configs, and per-task defaults.
+
+A method is a set of switches on `TrainConfig` (train.py); none is a code path of its own.
+SIMILE = LSTM policy + LSTM classifier + AdaBoost fusion of its per-step outputs.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+METHOD_SWITCHES: dict[str, dict] = {
+    "gail": dict(method="gail", policy="mlp", classifier="mlp", fusion="none"),
+    "gail+simile": dict(method="gail", policy="lstm", classifier="lstm", fusion="adaboost"),
+    "irl": dict(method="irl", policy="mlp", classifier="mlp", fusion="none"),
+    "irl+simile": dict(method="irl", policy="lstm", classifier="lstm", fusion="adaboost"),
+    # SIMILE ablations (report (e)): one part at a time
+    "gail+lstm-policy": dict(method="gail", policy="lstm", classifier="mlp", fusion="none"),
+    "gail+lstm-classifier": dict(method="gail", policy="mlp", classifier="lstm", fusion="none"),
+    "gail+simile-nofusion": dict(method="gail", policy="lstm", classifier="lstm", fusion="none"),
+    "irl+lstm-policy": dict(method="irl", policy="lstm", classifier="mlp", fusion="none"),
+    "irl+lstm-classifier": dict(method="irl", policy="mlp", classifier="lstm", fusion="none"),
+    "irl+simile-nofusion": dict(method="irl", policy="lstm", classifier="lstm", fusion="none"),
+}
+TABLE1_METHODS = ("bc", "irl", "irl+simile", "gail", "gail+simile")
+METHOD_NAMES = ("bc", "bc+simile") + tuple(METHOD_SWITCHES)
+
+
+class TaskDefaults(NamedTuple):
+    """What differs between tasks in the reproduction."""
+
+    num_trajectories: int  # K expert trajectories (the paper's, from the GAIL paper)
+    reward_form: str  # GAIL reward sign: "negative" where episodes end on success
+    num_envs: int  # B
+    rollout_length: int  # T
+    num_iterations: int  # imitation iterations
+    expert_iterations: int  # TRPO iterations of the expert on the true reward
+
+
+TASK_DEFAULTS: dict[str, TaskDefaults] = {
+    "cartpole": TaskDefaults(10, "positive", 100, 50, 100, 60),
+    "acrobot": TaskDefaults(10, "negative", 100, 50, 150, 100),
+    "mountaincar": TaskDefaults(10, "negative", 100, 50, 150, 150),
+    "ant": TaskDefaults(25, "positive", 4096, 50, 500, 500),
+    "halfcheetah": TaskDefaults(25, "positive", 4096, 50, 500, 500),
+    "hopper": TaskDefaults(25, "positive", 4096, 50, 500, 500),
+    "humanoid": TaskDefaults(240, "positive", 4096, 50, 1500, 1500),
+    "walker2d": TaskDefaults(25, "positive", 4096, 50, 500, 500),
+}
+
+
+def method_switches(name: str) -> dict:
+    """The TrainConfig switches of method `name`; ValueError listing the valid names otherwise."""
+    if name not in METHOD_SWITCHES:
+        raise ValueError(f"unknown method {name!r}; expected one of {', '.join(METHOD_NAMES)}")
+    return dict(METHOD_SWITCHES[name])

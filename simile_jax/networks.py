@@ -1,0 +1,261 @@
+"""Networks as pure `(init, apply)` pairs over plain parameter pytrees.
+
+Everything here is time-major: sequences are `[T, B, ...]`, single steps `[B, ...]`.
+
+Two torsos share one interface, so that a policy or a classifier is "feed-forward" or
+"recurrent" by a switch and nothing else:
+
+- `mlp`: the GAIL paper's two hidden layers of 100 tanh units; its carry is an empty `[B, 0]`
+  array, so feed-forward and recurrent models flow through the same scans.
+- `lstm`: a vanilla LSTM (Greff et al. 2017, gates i, f, g, o; forget bias 1). `sequence` projects
+  the inputs of all T steps in one matrix product outside the scan and keeps only the recurrent
+  product `h @ W_h` inside it (DESIGN.md, "Costs seen so far").
+
+`reset[t] = 1` marks step t as the first step of an episode: the carry is zeroed before step t
+is processed. SIMILE's policy (DESIGN.md) feeds the LSTM `[s_t, a_{t-1}]`, with a zero action
+where an episode starts; the MLP policy sees `s_t` alone.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any, NamedTuple
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+
+from simile_jax import distributions
+
+Params = Any
+Carry = Any
+
+TORSOS = ("mlp", "lstm")
+
+
+class LSTMCarry(NamedTuple):
+    """LSTM state, each `[B, H]`."""
+
+    cell: jax.Array
+    hidden: jax.Array
+
+
+class Torso(NamedTuple):
+    """A feature extractor over a sequence of inputs `x [T, B, I]` with episode resets."""
+
+    init: Callable[[jax.Array], Params]  # key -> params
+    initial_carry: Callable[[int], Carry]  # batch size -> carry with leading [B]
+    step: Callable[..., tuple[Carry, jax.Array]]  # (params, carry, x [B, I], reset [B]) -> (carry, feat [B, F])
+    sequence: Callable[..., tuple[Carry, jax.Array]]  # (params, carry, x [T,B,I], reset [T,B]) -> (carry, feat)
+    feature_size: int
+    recurrent: bool
+
+
+class _MLP(nn.Module):
+    hidden: tuple[int, ...]
+
+    @nn.compact
+    def __call__(self, x):
+        for width in self.hidden:
+            x = jnp.tanh(nn.Dense(width)(x))
+        return x
+
+
+def mlp_torso(input_size: int, hidden: tuple[int, ...] = (100, 100)) -> Torso:
+    """Feed-forward torso: `len(hidden)` tanh layers. Its carry is an empty `[B, 0]` array."""
+    module = _MLP(tuple(hidden))
+
+    def init(key):
+        return module.init(key, jnp.zeros((1, input_size)))["params"]
+
+    def initial_carry(batch_size):
+        return jnp.zeros((batch_size, 0), jnp.float32)
+
+    def step(params, carry, x, reset):
+        del reset
+        return carry, module.apply({"params": params}, x)
+
+    def sequence(params, carry, x, reset):
+        del reset
+        return carry, module.apply({"params": params}, x)
+
+    return Torso(init, initial_carry, step, sequence, hidden[-1], False)
+
+
+def lstm_torso(input_size: int, hidden_size: int = 100) -> Torso:
+    """Vanilla LSTM torso with `hidden_size` units; features are the hidden state `h_t`."""
+    h = hidden_size
+
+    def init(key):
+        key_x, key_h = jax.random.split(key)
+        bias = jnp.zeros((4 * h,), jnp.float32).at[h : 2 * h].set(1.0)  # forget gate
+        return {
+            "w_x": nn.initializers.lecun_normal()(key_x, (input_size, 4 * h), jnp.float32),
+            "w_h": nn.initializers.orthogonal()(key_h, (h, 4 * h), jnp.float32),
+            "bias": bias,
+        }
+
+    def initial_carry(batch_size):
+        zeros = jnp.zeros((batch_size, h), jnp.float32)
+        return LSTMCarry(zeros, zeros)
+
+    def _cell(params, carry, x_proj, reset):
+        keep = (1.0 - reset.astype(x_proj.dtype))[:, None]
+        cell, hidden = carry.cell * keep, carry.hidden * keep
+        gates = x_proj + hidden @ params["w_h"]
+        i, f, g, o = jnp.split(gates, 4, axis=-1)
+        cell = jax.nn.sigmoid(f) * cell + jax.nn.sigmoid(i) * jnp.tanh(g)
+        hidden = jax.nn.sigmoid(o) * jnp.tanh(cell)
+        return LSTMCarry(cell, hidden), hidden
+
+    def step(params, carry, x, reset):
+        return _cell(params, carry, x @ params["w_x"] + params["bias"], reset)
+
+    def sequence(params, carry, x, reset):
+        x_proj = x @ params["w_x"] + params["bias"]  # [T, B, 4H], all steps at once
+
+        def body(carry, inputs):
+            x_proj_t, reset_t = inputs
+            return _cell(params, carry, x_proj_t, reset_t)
+
+        return jax.lax.scan(body, carry, (x_proj, reset))
+
+    return Torso(init, initial_carry, step, sequence, h, True)
+
+
+def make_torso(kind: str, input_size: int, hidden_size: int = 100) -> Torso:
+    """`kind="mlp"`: two tanh layers of `hidden_size`; `kind="lstm"`: an LSTM of `hidden_size`."""
+    if kind == "mlp":
+        return mlp_torso(input_size, (hidden_size, hidden_size))
+    if kind == "lstm":
+        return lstm_torso(input_size, hidden_size)
+    raise ValueError(f"unknown network kind {kind!r}; expected one of {TORSOS}")
+
+
+def encode_action(action: jax.Array, action_size: int, discrete: bool) -> jax.Array:
+    """Action as network input: one-hot `[..., A]` when discrete, clipped to [-1, 1] when continuous."""
+    if discrete:
+        return jax.nn.one_hot(action, action_size, dtype=jnp.float32)
+    return jnp.clip(action, -1.0, 1.0).astype(jnp.float32)
+
+
+def _dense_init(key, fan_in, fan_out, scale):
+    return {
+        "kernel": nn.initializers.orthogonal(scale)(key, (fan_in, fan_out), jnp.float32),
+        "bias": jnp.zeros((fan_out,), jnp.float32),
+    }
+
+
+def _dense(p, x):
+    return x @ p["kernel"] + p["bias"]
+
+
+class Policy(NamedTuple):
+    """A stochastic policy `pi(a_t | s_t, history)`.
+
+    `step(params, carry, obs [B, O], prev_action [B, ...], reset [B]) -> (carry, dist_params [B, ...])`
+    `sequence(params, carry0, obs [T, B, O], prev_action [T, B, ...], reset [T, B]) -> dist_params [T, B, ...]`
+    replays a whole rollout from its start carry (TRPO's surrogate and KL for the LSTM).
+    `prev_action` is a_{t-1}; it is zeroed where `reset` is set, so callers may pass anything there.
+    """
+
+    init: Callable[[jax.Array], Params]
+    initial_carry: Callable[[int], Carry]
+    step: Callable[..., tuple[Carry, Any]]
+    sequence: Callable[..., Any]
+    distribution: distributions.Distribution
+    recurrent: bool
+
+
+def make_policy(kind: str, obs_size: int, action_size: int, discrete: bool, hidden_size: int = 100) -> Policy:
+    """The paper's policies: `kind="mlp"` (sees `s_t`) or `kind="lstm"` (SIMILE, sees `[s_t, a_{t-1}]`).
+
+    Heads: categorical logits `[..., A]` when `discrete`, else a diagonal Gaussian with a
+    state-independent log-std (initialised at 0).
+    """
+    recurrent = kind == "lstm"
+    input_size = obs_size + (action_size if recurrent else 0)
+    torso = make_torso(kind, input_size, hidden_size)
+    dist = distributions.for_action_space(discrete)
+
+    def init(key):
+        key_torso, key_head = jax.random.split(key)
+        params = {"torso": torso.init(key_torso), "head": _dense_init(key_head, torso.feature_size, action_size, 0.01)}
+        if not discrete:
+            params["log_std"] = jnp.zeros((action_size,), jnp.float32)
+        return params
+
+    def _inputs(obs, prev_action, reset):
+        if not recurrent:
+            return obs
+        keep = (1.0 - reset.astype(jnp.float32))[..., None]
+        return jnp.concatenate([obs, encode_action(prev_action, action_size, discrete) * keep], axis=-1)
+
+    def _head(params, feat):
+        out = _dense(params["head"], feat)
+        if discrete:
+            return out
+        return distributions.GaussianParams(out, jnp.broadcast_to(params["log_std"], out.shape))
+
+    def step(params, carry, obs, prev_action, reset):
+        carry, feat = torso.step(params["torso"], carry, _inputs(obs, prev_action, reset), reset)
+        return carry, _head(params, feat)
+
+    def sequence(params, carry, obs, prev_action, reset):
+        _, feat = torso.sequence(params["torso"], carry, _inputs(obs, prev_action, reset), reset)
+        return _head(params, feat)
+
+    return Policy(init, torso.initial_carry, step, sequence, dist, recurrent)
+
+
+class ValueNet(NamedTuple):
+    """State value `V(s)`: `apply(params, obs [..., O]) -> [...]`."""
+
+    init: Callable[[jax.Array], Params]
+    apply: Callable[[Params, jax.Array], jax.Array]
+
+
+def make_value(obs_size: int, hidden_size: int = 100) -> ValueNet:
+    """A value network of two tanh layers of `hidden_size` units."""
+    torso = mlp_torso(obs_size, (hidden_size, hidden_size))
+
+    def init(key):
+        key_torso, key_head = jax.random.split(key)
+        return {"torso": torso.init(key_torso), "head": _dense_init(key_head, hidden_size, 1, 1.0)}
+
+    def apply(params, obs):
+        _, feat = torso.sequence(params["torso"], None, obs, None)
+        return _dense(params["head"], feat)[..., 0]
+
+    return ValueNet(init, apply)
+
+
+class Classifier(NamedTuple):
+    """A per-step score over state-action sequences: the GAIL discriminator or the IRL reward net.
+
+    `sequence(params, carry0, obs [T, B, O], action [T, B, ...], reset [T, B]) -> out [T, B]`
+    gives one output per step (a logit, or an unbounded reward before its bound). The `mlp`
+    kind scores each `(s_t, a_t)` alone; the `lstm` kind (SIMILE's recurrent classifier) scores
+    `(s_t, a_t)` given the pairs before it in the episode.
+    """
+
+    init: Callable[[jax.Array], Params]
+    initial_carry: Callable[[int], Carry]
+    sequence: Callable[..., jax.Array]
+    recurrent: bool
+
+
+def make_classifier(kind: str, obs_size: int, action_size: int, discrete: bool, hidden_size: int = 100) -> Classifier:
+    """A classifier over `(s, a)` pairs with an `mlp` or `lstm` torso and a scalar head."""
+    torso = make_torso(kind, obs_size + action_size, hidden_size)
+
+    def init(key):
+        key_torso, key_head = jax.random.split(key)
+        return {"torso": torso.init(key_torso), "head": _dense_init(key_head, torso.feature_size, 1, 1.0)}
+
+    def sequence(params, carry, obs, action, reset):
+        x = jnp.concatenate([obs, encode_action(action, action_size, discrete)], axis=-1)
+        _, feat = torso.sequence(params["torso"], carry, x, reset)
+        return _dense(params["head"], feat)[..., 0]
+
+    return Classifier(init, torso.initial_carry, sequence, torso.recurrent)

@@ -1,0 +1,68 @@
+"""Saving and loading a trained policy: a folder with `policy.json` and an orbax checkpoint.
+
+Layout of a policy folder:
+    policy.json   what the policy is: task, network kind and sizes, package version
+    params/       orbax checkpoint of {"params": policy parameters, "obs_stats": normaliser}
+    evaluation.json (optional, written by the CLI) true-return statistics
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import jax
+import orbax.checkpoint as ocp
+
+import simile_jax
+from simile_jax import networks, normalizer
+
+POLICY_FILE = "policy.json"
+
+
+class PolicyFileError(ValueError):
+    """A policy folder that is missing, incomplete or of another task."""
+
+
+def save_policy(directory, policy_params, obs_stats, *, task: str, kind: str, hidden_size: int,
+                observation_size: int, action_size: int, discrete: bool, extra: dict | None = None) -> Path:
+    """Writes the policy to `directory` (created; must not hold a policy already)."""
+    directory = Path(directory).absolute()
+    if (directory / POLICY_FILE).exists():
+        raise FileExistsError(f"{directory} already holds a policy; choose another folder or remove it first")
+    directory.mkdir(parents=True, exist_ok=True)
+    meta = {"task": task, "kind": kind, "hidden_size": hidden_size, "observation_size": observation_size,
+            "action_size": action_size, "discrete": discrete, "simile_jax_version": simile_jax.__version__}
+    meta.update(extra or {})
+    tree = {"params": jax.device_get(policy_params), "obs_stats": jax.device_get(obs_stats)}
+    with ocp.StandardCheckpointer() as checkpointer:
+        checkpointer.save(directory / "params", tree, force=True)
+    tmp = directory / (POLICY_FILE + ".tmp")
+    tmp.write_text(json.dumps(meta, indent=2))
+    os.replace(tmp, directory / POLICY_FILE)
+    return directory
+
+
+def read_policy_meta(directory) -> dict:
+    path = Path(directory) / POLICY_FILE
+    if not path.is_file():
+        raise PolicyFileError(f"{directory} is not a policy folder: {POLICY_FILE} is missing")
+    try:
+        return json.loads(path.read_text())
+    except json.JSONDecodeError as err:
+        raise PolicyFileError(f"{path} is not valid JSON: {err}") from None
+
+
+def load_policy(directory, task: str | None = None):
+    """Returns `(policy, params, obs_stats, meta)` from a folder written by `save_policy`."""
+    directory = Path(directory).absolute()
+    meta = read_policy_meta(directory)
+    if task is not None and meta["task"] != task:
+        raise PolicyFileError(f"{directory} holds a policy for {meta['task']!r}, not {task!r}")
+    policy = networks.make_policy(meta["kind"], meta["observation_size"], meta["action_size"], meta["discrete"],
+                                  meta["hidden_size"])
+    target = {"params": policy.init(jax.random.key(0)), "obs_stats": normalizer.init_stats(meta["observation_size"])}
+    with ocp.StandardCheckpointer() as checkpointer:
+        tree = checkpointer.restore(directory / "params", target)
+    return policy, tree["params"], tree["obs_stats"], meta

@@ -1,0 +1,326 @@
+"""Training: one jitted iteration = rollout -> (discriminator | reward net) -> GAE -> TRPO.
+
+`make_trainer(config, env, demos)` returns pure functions over a `TrainState`:
+
+- `init(key) -> TrainState`
+- `iteration(state) -> (state, metrics)`: one whole IRL / GAIL / RL iteration, one XLA program.
+- `run(state, num_evals) -> (state, metrics)`: `num_evals` blocks of `config.eval_every`
+  iterations (a `lax.scan` of scans), each block followed by an evaluation of the policy on the
+  true reward. Hosts call it in chunks to log, draw progress and checkpoint in between.
+
+`make_train(config, env, demos)` wraps them as one pure `train(key) -> (state, metrics)`, so
+`jax.jit(jax.vmap(train))(keys)` runs many seeds in one program.
+
+Methods (`config.method`): `"rl"` trains on the environment's true reward (experts); `"gail"` and
+`"irl"` on the learned signal of `classifier.py`. SIMILE is a set of switches:
+`policy="lstm"`, `classifier="lstm"`, `fusion="adaboost"` (see `methods.py`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import flax.struct
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from simile_jax import advantages, classifier, networks, normalizer, rollout, trpo
+
+METHODS = ("rl", "gail", "irl")
+
+
+def _static(default):
+    return flax.struct.field(pytree_node=False, default=default)
+
+
+@flax.struct.dataclass
+class TrainConfig:
+    """Everything a training run depends on but the key. Static fields shape the program; the
+    float fields are array leaves, so a sweep may `vmap` over them."""
+
+    method: str = _static("gail")  # "rl" (true reward, experts), "gail" or "irl"
+    policy: str = _static("mlp")  # policy torso: "mlp" or "lstm" (SIMILE)
+    classifier: str = _static("mlp")  # discriminator / reward-net torso: "mlp" or "lstm"
+    fusion: str = _static("none")  # per-step output fusion: "none" or "adaboost"
+    reward_form: str = _static("positive")  # GAIL reward sign: "positive" (-log(1-D)) or "negative" (log D)
+    num_envs: int = _static(100)  # B, parallel environments
+    rollout_length: int = _static(50)  # T, steps per env per iteration (also the classifier window)
+    num_iterations: int = _static(100)  # total iterations of `train`
+    eval_every: int = _static(10)  # iterations between evaluations on the true reward
+    eval_episodes: int = _static(16)  # episodes per evaluation
+    hidden_size: int = _static(100)  # units per hidden layer (MLP) or LSTM units
+    value_epochs: int = _static(5)  # passes of value regression per iteration
+    value_minibatches: int = _static(4)  # minibatches per pass
+    classifier_steps: int = _static(1)  # optimiser steps of the discriminator / reward net per iteration
+    cg_iters: int = _static(10)  # conjugate-gradient iterations of TRPO
+    backtrack_iters: int = _static(10)  # line-search steps of TRPO
+    gamma: float = 0.99  # discount
+    gae_lambda: float = 0.97  # GAE lambda
+    max_kl: float = 0.01  # TRPO KL bound
+    cg_damping: float = 0.1  # Fisher damping
+    entropy_coef: float = 0.0  # entropy bonus lambda * H(pi) in the surrogate
+    value_lr: float = 1e-3  # Adam learning rate of the value net
+    classifier_lr: float = 1e-3  # Adam learning rate of the discriminator / reward net
+    classifier_weight_decay: float = 1e-4  # decoupled weight decay of the discriminator / reward net
+    r_max: float = 1.0  # IRL reward bound |R| <= r_max
+    expert_score: float = 1.0  # true return of the expert (for the normalised score)
+    random_score: float = 0.0  # true return of a uniformly random policy
+
+    def replace(self, **changes) -> TrainConfig:
+        return dataclasses.replace(self, **changes)
+
+
+def validate_config(config: TrainConfig) -> None:
+    """Raises ValueError naming the field for an impossible configuration."""
+    if config.method not in METHODS:
+        raise ValueError(f"unknown method {config.method!r}; expected one of {METHODS}")
+    for name in ("policy", "classifier"):
+        if getattr(config, name) not in networks.TORSOS:
+            raise ValueError(f"unknown {name} {getattr(config, name)!r}; expected one of {networks.TORSOS}")
+    if config.fusion not in classifier.FUSIONS:
+        raise ValueError(f"unknown fusion {config.fusion!r}; expected one of {classifier.FUSIONS}")
+    if config.reward_form not in classifier.REWARD_FORMS:
+        raise ValueError(f"unknown reward_form {config.reward_form!r}; expected one of {classifier.REWARD_FORMS}")
+    for name in ("num_envs", "rollout_length", "num_iterations", "eval_every", "eval_episodes", "hidden_size",
+                 "value_epochs", "value_minibatches", "classifier_steps", "cg_iters", "backtrack_iters"):
+        if int(getattr(config, name)) < 1:
+            raise ValueError(f"{name} must be >= 1, got {getattr(config, name)}")
+    if config.num_iterations % config.eval_every:
+        raise ValueError(f"num_iterations ({config.num_iterations}) must be a multiple of eval_every "
+                         f"({config.eval_every})")
+    if (config.num_envs * config.rollout_length) % config.value_minibatches:
+        raise ValueError(f"num_envs * rollout_length ({config.num_envs * config.rollout_length}) must be a "
+                         f"multiple of value_minibatches ({config.value_minibatches})")
+    if config.fusion == "adaboost" and config.method == "rl":
+        raise ValueError("fusion='adaboost' needs a learned classifier (method 'gail' or 'irl')")
+    for name, low, high in (("gamma", 0.0, 1.0), ("gae_lambda", 0.0, 1.0), ("max_kl", 0.0, 1.0)):
+        value = getattr(config, name)
+        if isinstance(value, (int, float)) and not (low < value <= high):
+            raise ValueError(f"{name} must be in ({low}, {high}], got {value}")
+    for name in ("cg_damping", "value_lr", "classifier_lr", "r_max"):
+        value = getattr(config, name)
+        if isinstance(value, (int, float)) and not value > 0:
+            raise ValueError(f"{name} must be > 0, got {value}")
+
+
+@flax.struct.dataclass
+class TrainState:
+    """The whole state of a run; every leaf has the run's own values (seeds `vmap` over it)."""
+
+    policy_params: Any
+    value_params: Any
+    value_opt_state: Any
+    obs_stats: normalizer.RunningStats
+    classifier_state: Any  # classifier.ClassifierState, or () for method "rl"
+    rollout_state: rollout.RolloutState
+    key: jax.Array
+    iteration: jax.Array  # int32, iterations done
+
+
+class ExpertData(flax.struct.PyTreeNode):
+    """Expert windows' source, normalised for the classifier: obs [K, T_max + W, O], actions, lengths [K]."""
+
+    obs: jax.Array
+    actions: jax.Array
+    lengths: jax.Array
+    obs_mean: jax.Array
+    obs_std: jax.Array
+
+
+def expert_data(demos, window: int) -> ExpertData:
+    """Pads `demos` (trajectory-major, see data.py) by `window` steps and normalises by their stats."""
+    mask = np.asarray(demos.mask, bool)
+    obs = np.asarray(demos.obs, np.float32)
+    mean = obs[mask].mean(axis=0)
+    std = obs[mask].std(axis=0) + 1e-3
+    pad = [(0, 0), (0, window)]
+    obs = np.pad((obs - mean) / std * mask[..., None], pad + [(0, 0)])
+    actions = np.asarray(demos.actions)
+    actions = np.pad(actions, pad + [(0, 0)] * (actions.ndim - 2))
+    return ExpertData(jnp.asarray(obs), jnp.asarray(actions), jnp.asarray(demos.lengths, jnp.int32),
+                      jnp.asarray(mean), jnp.asarray(std))
+
+
+class Trainer(flax.struct.PyTreeNode):
+    """Pure functions of a run (see the module docstring). Static: hashable closures."""
+
+    init: Any = flax.struct.field(pytree_node=False)
+    iteration: Any = flax.struct.field(pytree_node=False)
+    run: Any = flax.struct.field(pytree_node=False)
+    evaluate: Any = flax.struct.field(pytree_node=False)
+
+
+def make_trainer(config: TrainConfig, env, demos=None) -> Trainer:
+    """Builds the pure functions of a run of `config` on `env`, imitating `demos` unless method is "rl"."""
+    validate_config(config)
+    cfg = config
+    if cfg.method != "rl" and demos is None:
+        raise ValueError(f"method {cfg.method!r} needs expert demonstrations")
+    policy = networks.make_policy(cfg.policy, env.observation_size, env.action_size, env.discrete, cfg.hidden_size)
+    value_net = networks.make_value(env.observation_size, cfg.hidden_size)
+    value_opt = optax.adam(cfg.value_lr)
+    trpo_config = trpo.TRPOConfig(max_kl=cfg.max_kl, cg_iters=cfg.cg_iters, cg_damping=cfg.cg_damping,
+                                  backtrack_iters=cfg.backtrack_iters)
+    B, T = cfg.num_envs, cfg.rollout_length
+    dist = policy.distribution
+
+    learner = None
+    expert = None
+    if cfg.method != "rl":
+        expert = expert_data(demos, T)
+        net = networks.make_classifier(cfg.classifier, env.observation_size, env.action_size, env.discrete,
+                                       cfg.hidden_size)
+        if cfg.method == "gail":
+            learner = classifier.make_gail(net, T, cfg.classifier_lr, cfg.classifier_steps, cfg.fusion,
+                                           cfg.reward_form, cfg.classifier_weight_decay)
+        else:
+            learner = classifier.make_irl(net, T, cfg.classifier_lr, cfg.classifier_steps, cfg.fusion, cfg.r_max,
+                                          cfg.classifier_weight_decay)
+
+    def init(key):
+        key_policy, key_value, key_classifier, key_env, key_run = jax.random.split(key, 5)
+        policy_params = policy.init(key_policy)
+        value_params = value_net.init(key_value)
+        return TrainState(
+            policy_params=policy_params,
+            value_params=value_params,
+            value_opt_state=value_opt.init(value_params),
+            obs_stats=normalizer.init_stats(env.observation_size),
+            classifier_state=learner.init(key_classifier) if learner else (),
+            rollout_state=rollout.init_rollout_state(env, policy, key_env, B),
+            key=key_run,
+            iteration=jnp.zeros((), jnp.int32),
+        )
+
+    def learned_reward(state, traj, key):
+        policy_batch = classifier.SequenceBatch(
+            obs=(traj.obs - expert.obs_mean) / expert.obs_std,
+            action=traj.action,
+            reset=traj.reset.at[0].set(1.0),
+            mask=jnp.ones((T, B), jnp.float32),
+        )
+        expert_batch = classifier.sample_expert_windows(key, expert.obs, expert.actions, expert.lengths, T, B)
+        classifier_state, metrics = learner.update(state.classifier_state, expert_batch, policy_batch)
+        return classifier_state, learner.reward(classifier_state, policy_batch), metrics
+
+    def iteration(state: TrainState):
+        key, key_rollout, key_expert, key_value = jax.random.split(state.key, 4)
+        stats = state.obs_stats
+        start_carry = state.rollout_state.carry
+        rollout_state, traj = rollout.rollout(env, policy, state.policy_params, stats, state.rollout_state,
+                                              key_rollout, T)
+        metrics = {}
+        if learner is None:
+            classifier_state, reward = (), traj.true_reward
+        else:
+            classifier_state, reward, cmetrics = learned_reward(state, traj, key_expert)
+            metrics.update({f"classifier/{k}": v for k, v in cmetrics.items()})
+
+        obs_n = normalizer.normalize(stats, traj.obs)
+        value_t = value_net.apply(state.value_params, obs_n)
+        next_value_t = value_net.apply(state.value_params, normalizer.normalize(stats, traj.final_obs))
+        terminated = traj.done * (1.0 - traj.truncation)
+        adv = advantages.batched_gae(reward, cfg.gamma * (1.0 - terminated), value_t, next_value_t, traj.done,
+                                     cfg.gae_lambda)
+        targets = advantages.value_targets(adv, value_t)
+        adv_n = (adv - adv.mean()) / (adv.std() + 1e-8)
+
+        def dist_params_of(params):
+            return policy.sequence(params, start_carry, obs_n, traj.prev_action, traj.reset)
+
+        old_dist = jax.lax.stop_gradient(traj.dist_params)
+
+        def surrogate(params):
+            d = dist_params_of(params)
+            ratio = jnp.exp(dist.log_prob(d, traj.action) - traj.log_prob)
+            return jnp.mean(ratio * adv_n) + cfg.entropy_coef * jnp.mean(dist.entropy(d))
+
+        def mean_kl(params):
+            return jnp.mean(dist.kl(old_dist, dist_params_of(params)))
+
+        policy_params, info = trpo.trpo_step(surrogate, mean_kl, state.policy_params, trpo_config)
+        value_params, value_opt_state, value_loss = trpo.value_regression(
+            value_net.apply, value_opt, state.value_params, state.value_opt_state,
+            obs_n.reshape(T * B, -1), targets.reshape(T * B), key_value, cfg.value_epochs, cfg.value_minibatches)
+        true_return, episodes = rollout.mean_completed_return(traj)
+        metrics.update({
+            "true_return": true_return,
+            "episodes": episodes,
+            "reward_mean": jnp.mean(reward),
+            "entropy": jnp.mean(dist.entropy(traj.dist_params)),
+            "value_loss": value_loss,
+            "trpo/kl": info.kl,
+            "trpo/accepted": info.accepted.astype(jnp.float32),
+            "trpo/improvement": info.improvement,
+            "trpo/num_backtracks": info.num_backtracks.astype(jnp.float32),
+            "trpo/nonfinite": info.nonfinite.astype(jnp.float32),
+            "nonfinite/obs": jnp.sum(~jnp.isfinite(traj.obs)).astype(jnp.float32),
+            "nonfinite/reward": jnp.sum(~jnp.isfinite(reward)).astype(jnp.float32),
+        })
+        new_state = TrainState(
+            policy_params=policy_params,
+            value_params=value_params,
+            value_opt_state=value_opt_state,
+            obs_stats=normalizer.update_stats(stats, traj.obs.reshape(T * B, -1)),
+            classifier_state=classifier_state,
+            rollout_state=rollout_state,
+            key=key,
+            iteration=state.iteration + 1,
+        )
+        return new_state, metrics
+
+    def evaluate(state: TrainState, key, num_episodes: int = cfg.eval_episodes):
+        """True returns [num_episodes] of the current policy, one episode per fresh env."""
+        return rollout.evaluate(env, policy, state.policy_params, state.obs_stats, key, num_episodes)
+
+    def run(state: TrainState, num_evals: int):
+        def block(state, _):
+            state, metrics = jax.lax.scan(lambda s, _: iteration(s), state, None, cfg.eval_every)
+            key_eval, key = jax.random.split(state.key)
+            returns = evaluate(state.replace(key=key), key_eval)
+            state = state.replace(key=key)
+            evals = {"eval/return_mean": jnp.mean(returns), "eval/return_std": jnp.std(returns),
+                     "eval/iteration": state.iteration}
+            return state, (metrics, evals)
+
+        state, (metrics, evals) = jax.lax.scan(block, state, None, num_evals)
+        metrics = jax.tree.map(lambda x: x.reshape((num_evals * cfg.eval_every,) + x.shape[2:]), metrics)
+        return state, {"train": metrics, "eval": evals}
+
+    return Trainer(init=init, iteration=iteration, run=run, evaluate=evaluate)
+
+
+def normalized_score(returns, expert_score, random_score):
+    """(returns - random) / (expert - random): 1 is the expert, 0 a uniformly random policy."""
+    return (returns - random_score) / (expert_score - random_score)
+
+
+def iterations_to_fraction(eval_return, eval_iteration, fraction, expert_score, random_score):
+    """First evaluated iteration whose normalised score reaches `fraction`; -1 if never. Shapes [E]."""
+    reached = normalized_score(eval_return, expert_score, random_score) >= fraction
+    return jnp.where(jnp.any(reached), eval_iteration[jnp.argmax(reached)], -1)
+
+
+def make_train(config: TrainConfig, env, demos=None):
+    """A pure `train(key) -> (TrainState, metrics)` running `config.num_iterations` iterations.
+
+    `metrics["train"]` holds per-iteration arrays `[num_iterations]`, `metrics["eval"]` the
+    evaluations `[num_iterations // eval_every]`, and `metrics["convergence"]` the first evaluated
+    iteration reaching 90% and 95% of the expert's normalised score (-1 if never).
+    """
+    trainer = make_trainer(config, env, demos)
+
+    def train(key):
+        state, metrics = trainer.run(trainer.init(key), config.num_iterations // config.eval_every)
+        evals = metrics["eval"]
+        metrics["convergence"] = {
+            f"iterations_to_{int(f * 100)}": iterations_to_fraction(
+                evals["eval/return_mean"], evals["eval/iteration"], f, config.expert_score, config.random_score)
+            for f in (0.9, 0.95)
+        }
+        return state, metrics
+
+    return train

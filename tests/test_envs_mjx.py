@@ -1,0 +1,89 @@
+"""MJX (Brax) envs: batch-2 jit(vmap(reset/step)), wrappers over a Brax State, no retrace.
+
+MJX compiles slowly on CPU (15 s+ per function at XLA's default optimisation), so these tests are
+few, use batch 2 and 3 steps, and compile with XLA's cheapest CPU settings (`FAST_COMPILE`).
+"""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from simile_jax import envs
+
+pytestmark = pytest.mark.mjx
+
+# Cheaper, not different, XLA CPU code: used only to keep the test suite's compile time down.
+FAST_COMPILE = {
+    "xla_backend_optimization_level": 0,
+    "xla_llvm_disable_expensive_passes": True,
+    "xla_cpu_use_fusion_emitters": False,
+}
+
+SIZES = {  # name: (observation_size, action_size) of Brax's tasks
+    "ant": (27, 8),
+    "halfcheetah": (17, 6),
+    "hopper": (11, 3),
+    "humanoid": (244, 17),
+    "walker2d": (17, 6),
+}
+
+
+def _finite(tree):
+    return all(
+        bool(jnp.all(jnp.isfinite(x))) for x in jax.tree.leaves(tree) if jnp.issubdtype(x.dtype, jnp.floating)
+    )
+
+
+@pytest.mark.parametrize("name", envs.MJX_NAMES)
+def test_jit_vmap_reset_step_batch2(name):
+    env = envs.make(name, episode_length=2)
+    assert (env.name, env.discrete, env.episode_length) == (name, False, 2)
+    assert (env.observation_size, env.action_size) == SIZES[name]
+    traces = []
+
+    def step(state, action):
+        traces.append(1)
+        return env.step(state, action)
+
+    reset = jax.jit(jax.vmap(env.reset), compiler_options=FAST_COMPILE)
+    vstep = jax.jit(jax.vmap(step), compiler_options=FAST_COMPILE)
+    state = reset(jax.random.split(jax.random.PRNGKey(0), 2))
+    assert state.obs.shape == (2, env.observation_size) and state.obs.dtype == jnp.float32
+    assert _finite(state)
+
+    actions = jax.random.uniform(jax.random.PRNGKey(1), (3, 2, env.action_size), minval=-1.5, maxval=1.5)
+    s1 = vstep(state, actions[0])
+    s1_clipped = vstep(state, jnp.clip(actions[0], -1.0, 1.0))  # actions are clipped inside
+    np.testing.assert_array_equal(s1.obs, s1_clipped.obs)
+    s2 = vstep(s1, actions[1])  # hits the 2-step time limit (or terminates): auto-reset of a Brax State
+    s3 = vstep(s2, actions[2])
+    assert len(traces) == 1, "jitted step traced again"
+    for s in (s1, s2, s3):
+        assert _finite(s)
+        assert s.reward.dtype == jnp.float32 and s.step_count.dtype == jnp.int32
+
+    assert np.all(np.asarray(s2.done) == 1.0)
+    assert np.all(np.asarray(s2.step_count) == 0)
+    np.testing.assert_array_equal(s2.truncation, 1.0 - np.asarray(s1.done))  # unless it ended at step 1
+    ended_at_1 = np.asarray(s1.done) == 1
+    expected_len = np.where(ended_at_1, 1, 2)
+    np.testing.assert_array_equal(s2.last_length, expected_len)
+    expected_ret = np.where(ended_at_1, s2.reward, np.asarray(s1.reward) + np.asarray(s2.reward))
+    np.testing.assert_allclose(s2.last_return, expected_ret, rtol=1e-6)
+    # after the reset the Brax core and our obs agree, and final_obs is the reached (terminal) one
+    np.testing.assert_array_equal(s2.obs, s2.core.obs)
+    assert not np.allclose(s2.obs, s2.final_obs)
+    assert np.all(np.asarray(s3.step_count) == 1 - np.asarray(s3.done))
+
+
+def test_mjx_overrides_pass_through_and_errors_list_valid_ones():
+    env = envs.make("hopper", ctrl_cost_weight=0.0, episode_length=50)
+    assert env.task.brax_env._ctrl_cost_weight == 0.0 and env.episode_length == 50
+    assert env.task.brax_env.backend == "mjx"
+    with pytest.raises(ValueError) as err:
+        envs.make("hopper", torso_mass=2.0)
+    msg = str(err.value)
+    assert "'torso_mass'" in msg and "ctrl_cost_weight" in msg and "episode_length" in msg
+    with pytest.raises(ValueError, match="rejected"):
+        envs.make("walker2d", backend="no-such-backend")
