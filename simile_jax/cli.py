@@ -25,6 +25,13 @@ class UsageError(Exception):
     """A mistake of the user's: printed as one line, exit status 2."""
 
 
+class _Parser(argparse.ArgumentParser):
+    """An ArgumentParser whose errors (bad option, bad value) are one-line UsageErrors, not SystemExit."""
+
+    def error(self, message):
+        raise UsageError(f"{self.prog}: error: {message}")
+
+
 def _positive_int(text):
     value = int(text)
     if value < 1:
@@ -33,7 +40,7 @@ def _positive_int(text):
 
 
 def _build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="simile-jax", description=__doc__.split("\n\n")[0])
+    parser = _Parser(prog="simile-jax", description=__doc__.split("\n\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
 
     p = sub.add_parser("compare", help="the main job: BC, IRL, IRL+SIMILE, GAIL, GAIL+SIMILE beside Table 1")
@@ -262,7 +269,11 @@ def cmd_compare(args) -> None:
 
 def main(argv=None) -> int:
     parser = _build_parser()
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except UsageError as err:
+        print(err, file=sys.stderr)
+        return EXIT_USAGE
     handlers = {"compare": cmd_compare, "expert": cmd_expert, "eval": cmd_eval, "demos": cmd_demos,
                 "train": cmd_train}
     from simile_jax import data, policy_io

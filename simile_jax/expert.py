@@ -36,11 +36,13 @@ def sample_demos(env, policy, params, obs_stats, key, num_trajectories: int, see
     obs_list, action_list, reward_list = sample_trajectories(env, policy, params, obs_stats, key,
                                                              num_trajectories, deterministic)
     returns = np.array([r.sum() for r in reward_list])
+    random_mean, random_std = random_score(env, jax.random.fold_in(key, 1))
     meta = data.make_metadata(task=env.name, episode_length=env.episode_length,
                               observation_size=env.observation_size, action_size=env.action_size,
                               discrete=env.discrete, expert_score_mean=float(returns.mean()),
                               expert_score_std=float(returns.std()), seed=seed,
-                              deterministic=deterministic, **extra)
+                              deterministic=deterministic, random_score_mean=random_mean,
+                              random_score_std=random_std, **extra)
     return data.demos_from_arrays(obs_list, action_list, reward_list, meta, max_length=env.episode_length)
 
 

@@ -19,6 +19,7 @@ import simile_jax
 from simile_jax import networks, normalizer
 
 POLICY_FILE = "policy.json"
+REQUIRED_FIELDS = ("task", "kind", "hidden_size", "observation_size", "action_size", "discrete")
 
 
 class PolicyFileError(ValueError):
@@ -49,9 +50,15 @@ def read_policy_meta(directory) -> dict:
     if not path.is_file():
         raise PolicyFileError(f"{directory} is not a policy folder: {POLICY_FILE} is missing")
     try:
-        return json.loads(path.read_text())
+        meta = json.loads(path.read_text())
     except json.JSONDecodeError as err:
         raise PolicyFileError(f"{path} is not valid JSON: {err}") from None
+    if not isinstance(meta, dict):
+        raise PolicyFileError(f"{path} is not a JSON object of policy fields ({', '.join(REQUIRED_FIELDS)})")
+    missing = [k for k in REQUIRED_FIELDS if k not in meta]
+    if missing:
+        raise PolicyFileError(f"{path} is incomplete: it lacks {', '.join(missing)}")
+    return meta
 
 
 def load_policy(directory, task: str | None = None):
@@ -60,9 +67,15 @@ def load_policy(directory, task: str | None = None):
     meta = read_policy_meta(directory)
     if task is not None and meta["task"] != task:
         raise PolicyFileError(f"{directory} holds a policy for {meta['task']!r}, not {task!r}")
-    policy = networks.make_policy(meta["kind"], meta["observation_size"], meta["action_size"], meta["discrete"],
-                                  meta["hidden_size"])
-    target = {"params": policy.init(jax.random.key(0)), "obs_stats": normalizer.init_stats(meta["observation_size"])}
-    with ocp.StandardCheckpointer() as checkpointer:
-        tree = checkpointer.restore(directory / "params", target)
+    try:
+        policy = networks.make_policy(meta["kind"], meta["observation_size"], meta["action_size"],
+                                      meta["discrete"], meta["hidden_size"])
+        target = {"params": policy.init(jax.random.key(0)),
+                  "obs_stats": normalizer.init_stats(meta["observation_size"])}
+        with ocp.StandardCheckpointer() as checkpointer:
+            tree = checkpointer.restore(directory / "params", target)
+    except Exception as err:  # a missing, truncated or mismatched checkpoint: orbax raises many kinds
+        detail = (str(err).strip().splitlines() or [""])[0][:200]
+        raise PolicyFileError(f"{directory} does not hold the policy its {POLICY_FILE} describes "
+                              f"({type(err).__name__}: {detail})") from err
     return policy, tree["params"], tree["obs_stats"], meta

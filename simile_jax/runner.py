@@ -18,7 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import simile_jax
-from simile_jax import bc, data, methods, train
+from simile_jax import bc, data, expert, methods, train
 
 
 def environment_info() -> dict:
@@ -49,6 +49,13 @@ def _stats(x) -> dict:
     return {"mean": float(np.nanmean(x)), "std": float(np.nanstd(x)), "values": [float(v) for v in x]}
 
 
+def random_score_of(env, demos) -> float:
+    """The random policy's mean true return: from the demos' metadata, else measured on `env`."""
+    if "random_score_mean" in demos.metadata:
+        return float(demos.metadata["random_score_mean"])
+    return expert.random_score(env, jax.random.key(0))[0]
+
+
 def config_for(task: str, method: str, env, demos, **overrides) -> train.TrainConfig:
     """The TrainConfig of `method` on `task` with the task's defaults and `overrides`."""
     defaults = methods.TASK_DEFAULTS[task]
@@ -57,6 +64,7 @@ def config_for(task: str, method: str, env, demos, **overrides) -> train.TrainCo
     fields.update(methods.method_switches(method))
     if demos is not None:
         fields["expert_score"] = float(demos.metadata["expert_score_mean"])
+        fields["random_score"] = random_score_of(env, demos)
     fields.update({k: v for k, v in overrides.items() if v is not None})
     return train.TrainConfig(**fields)
 

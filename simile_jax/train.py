@@ -54,7 +54,7 @@ class TrainConfig:
     hidden_size: int = _static(100)  # units per hidden layer (MLP) or LSTM units
     value_epochs: int = _static(5)  # passes of value regression per iteration
     value_minibatches: int = _static(4)  # minibatches per pass
-    classifier_steps: int = _static(1)  # optimiser steps of the discriminator / reward net per iteration
+    classifier_steps: int = _static(5)  # optimiser steps of the discriminator / reward net per iteration
     cg_iters: int = _static(10)  # conjugate-gradient iterations of TRPO
     backtrack_iters: int = _static(10)  # line-search steps of TRPO
     gamma: float = 0.99  # discount

@@ -1,5 +1,8 @@
 """Classic control envs: step-for-step agreement with gymnasium 1.4, wrappers, jit/vmap behaviour."""
 
+import subprocess
+import sys
+
 import gymnasium
 import jax
 import jax.numpy as jnp
@@ -256,3 +259,11 @@ def test_sizes(name, obs_size, n_actions, length):
     assert (env.name, env.observation_size, env.action_size, env.discrete, env.episode_length) == (
         name, obs_size, n_actions, True, length)
     assert envs.make(name, episode_length=500).episode_length == 500
+
+
+def test_import_does_not_load_brax_or_gymnasium():
+    code = (
+        "import sys, simile_jax.envs as e; e.make('cartpole'); "
+        "bad = [m for m in ('brax', 'mujoco', 'gymnasium') if m in sys.modules]; assert not bad, bad"
+    )
+    subprocess.run([sys.executable, "-c", code], check=True, timeout=120)

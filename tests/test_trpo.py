@@ -166,8 +166,8 @@ def test_fvp_gaussian_mlp_matches_hessian():
     explicit_fisher_check(kl_fn, params, key_v)
 
 
-@pytest.mark.parametrize("kind", ["mlp", "lstm"])
-@pytest.mark.parametrize("discrete", [True, False])
+# (mlp, discrete) is left out for time: the tiny categorical MLP above covers that path.
+@pytest.mark.parametrize("kind, discrete", [("lstm", True), ("lstm", False), ("mlp", False)])
 def test_fvp_project_policies_match_hessian(kind, discrete):
     networks = pytest.importorskip("simile_jax.networks")
     if not hasattr(networks, "make_policy"):

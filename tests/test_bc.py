@@ -1,0 +1,183 @@
+"""Tests of simile_jax.bc: behavioural cloning of a hand-written cartpole controller.
+
+Expert: `a = 1 if theta + 0.5 theta_dot > 0 else 0`, which lasts every 200-step episode.
+"""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from simile_jax import bc, data, envs, normalizer
+
+K = 10
+
+
+def controller_demos(env, key, k=K, flip=False):
+    """k whole controller episodes as validated Demos (actions flipped if `flip`: an anti-expert)."""
+
+    def run(key):
+        key_reset, key_steps = jax.random.split(key)
+        state = jax.vmap(env.reset)(jax.random.split(key_reset, k))
+
+        def body(state, _):
+            action = (state.obs[:, 2] + 0.5 * state.obs[:, 3] > 0).astype(jnp.int32)
+            nxt = jax.vmap(env.step)(state, action)
+            return nxt, (state.obs, action, nxt.done)
+
+        return jax.lax.scan(body, state, None, env.episode_length)[1]
+
+    obs, act, done = jax.device_get(jax.jit(run)(key))
+    assert not done[:-1].any() and done[-1].all()
+    if flip:
+        act = 1 - act
+    meta = data.make_metadata(
+        task="cartpole",
+        episode_length=env.episode_length,
+        observation_size=4,
+        action_size=2,
+        discrete=True,
+        expert_score_mean=200.0,
+        expert_score_std=0.0,
+        seed=0,
+    )
+    return data.demos_from_arrays(
+        [obs[:, i] for i in range(k)], [act[:, i] for i in range(k)], [np.ones(env.episode_length)] * k, meta
+    )
+
+
+class Fitted:
+    def __init__(self, config, env, train_demos, test_demos, seed=1):
+        self.config = config
+        self.train_demos, self.test_demos = train_demos, test_demos
+        self.policy, train = bc.make_bc(config, env, train_demos, test_demos)
+        (self.params, self.stats), self.metrics = jax.jit(train)(jax.random.key(seed))
+        self.init_params = self.policy.init(jax.random.split(jax.random.key(seed), 3)[0])  # train's key_init
+        policy = self.policy
+
+        @jax.jit
+        def nll(params, seq):
+            d = policy.sequence(
+                params, policy.initial_carry(seq.obs.shape[1]), seq.obs, seq.prev_action, seq.reset
+            )
+            logp = policy.distribution.log_prob(d, seq.action)
+            return -jnp.sum(logp * seq.mask) / jnp.sum(seq.mask)
+
+        self.nll = nll
+        self.test_seq = bc.to_sequences(test_demos, self.stats)
+        self.train_seq = bc.to_sequences(train_demos, self.stats)
+
+
+@pytest.fixture(scope="module")
+def env():
+    return envs.make("cartpole")
+
+
+@pytest.fixture(scope="module")
+def demos(env):
+    return data.train_test_split(controller_demos(env, jax.random.key(0)))
+
+
+@pytest.fixture(scope="module")
+def mlp(env, demos):
+    config = bc.BCConfig(
+        policy="mlp",
+        hidden_size=32,
+        num_steps=300,
+        batch_size=128,
+        eval_every=25,
+        eval_episodes=16,
+        learning_rate=3e-3,
+    )
+    return Fitted(config, env, *demos)
+
+
+def test_mlp_bc_reaches_expert_return(mlp):
+    assert float(mlp.metrics["eval/return_mean"]) >= 150.0, mlp.metrics["eval/return_mean"]
+    assert float(mlp.metrics["eval/return_std"]) >= 0
+
+
+def test_heldout_nll_decreases(mlp):
+    curve = np.asarray(mlp.metrics["curve"]["test_nll"])
+    assert curve.shape == (300 // 25,)
+    start = float(mlp.nll(mlp.init_params, mlp.test_seq))
+    np.testing.assert_allclose(start, np.log(2), atol=0.05)  # the initial policy is near uniform
+    assert curve[-1] < 0.5 * start and curve.min() < curve[0]
+    train_curve = np.asarray(mlp.metrics["curve"]["train_nll"])
+    assert train_curve[-1] < 0.5 * np.log(2)
+
+
+def test_best_params_are_returned(mlp):
+    curve = np.asarray(mlp.metrics["curve"]["test_nll"])
+    best = float(mlp.metrics["best_test_nll"])
+    np.testing.assert_allclose(best, curve.min(), rtol=1e-6)
+    # the returned parameters have exactly that held-out NLL (recomputed here)
+    np.testing.assert_allclose(float(mlp.nll(mlp.params, mlp.test_seq)), best, rtol=1e-5)
+
+
+def test_early_stopping_keeps_the_best_not_the_last(env, demos):
+    """Held-out demos of an anti-expert: the held-out NLL only rises, so the best block is the first."""
+    train_demos, _ = demos
+    anti = controller_demos(env, jax.random.key(9), k=3, flip=True)
+    config = bc.BCConfig(
+        policy="mlp",
+        hidden_size=16,
+        num_steps=60,
+        batch_size=64,
+        eval_every=10,
+        eval_episodes=2,
+        learning_rate=3e-3,
+    )
+    fit = Fitted(config, env, train_demos, anti)
+    curve = np.asarray(fit.metrics["curve"]["test_nll"])
+    assert curve.shape == (6,)
+    assert np.argmin(curve) == 0 and curve[-1] > curve[0] + 0.1, curve
+    np.testing.assert_allclose(float(fit.metrics["best_test_nll"]), curve[0], rtol=1e-6)
+    returned = float(fit.nll(fit.params, fit.test_seq))
+    np.testing.assert_allclose(returned, curve[0], rtol=1e-5)
+    assert abs(returned - curve[-1]) > 0.1
+
+
+def test_stats_are_those_of_the_train_split(mlp):
+    tr = mlp.train_demos
+    mask = np.asarray(tr.mask) > 0
+    rows = np.asarray(tr.obs, np.float64)[mask]
+    np.testing.assert_allclose(mlp.stats.mean, rows.mean(0), rtol=1e-4, atol=1e-6)
+    np.testing.assert_allclose(mlp.stats.var, rows.var(0), rtol=1e-3, atol=1e-8)
+    assert float(mlp.stats.count) == mask.sum()
+
+
+def test_to_sequences_layout():
+    # two trajectories of lengths 3 and 2, padded to 4
+    obs = [np.arange(12, dtype=np.float32).reshape(3, 4), np.ones((2, 4), np.float32)]
+    acts = [np.array([1, 0, 1]), np.array([0, 1])]
+    meta = data.make_metadata(
+        task="cartpole",
+        episode_length=200,
+        observation_size=4,
+        action_size=2,
+        discrete=True,
+        expert_score_mean=0.0,
+        expert_score_std=0.0,
+        seed=0,
+    )
+    demos = data.demos_from_arrays(obs, acts, [np.ones(3), np.ones(2)], meta, max_length=4)
+    stats = normalizer.RunningStats(jnp.ones(()), jnp.full((4,), 1.0), jnp.full((4,), 4.0))
+    seq = bc.to_sequences(demos, stats)
+    assert seq.obs.shape == (4, 2, 4)  # time-major
+    np.testing.assert_allclose(seq.obs[:3, 0], (obs[0] - 1.0) / 2.0, rtol=1e-6)
+    np.testing.assert_array_equal(seq.action, [[1, 0], [0, 1], [1, 0], [0, 0]])
+    np.testing.assert_array_equal(seq.prev_action, [[0, 0], [1, 0], [0, 1], [1, 0]])
+    np.testing.assert_array_equal(seq.reset, [[1, 1], [0, 0], [0, 0], [0, 0]])
+    np.testing.assert_array_equal(seq.mask, [[1, 1], [1, 1], [1, 0], [0, 0]])
+
+
+def test_lstm_bc_nll_decreases(env, demos):
+    config = bc.BCConfig(
+        policy="lstm", hidden_size=16, num_steps=40, eval_every=10, eval_episodes=2, learning_rate=1e-2
+    )
+    fit = Fitted(config, env, *demos)
+    curve = np.asarray(fit.metrics["curve"]["test_nll"])
+    assert curve[-1] < 0.6 * np.log(2), curve
+    np.testing.assert_allclose(float(fit.metrics["best_test_nll"]), curve.min(), rtol=1e-6)
+    np.testing.assert_allclose(float(fit.nll(fit.params, fit.test_seq)), curve.min(), rtol=1e-5)

@@ -1,0 +1,364 @@
+"""Tests of simile_jax.classifier: GAIL's discriminator and IRL's reward net on cartpole.
+
+Expert: the hand-written controller `a = 1 if theta + 0.5 theta_dot > 0 else 0` (it balances the
+pole for all 200 steps). Policy: uniformly random actions. The discriminators are trained on windows
+of both and tested on fresh windows: held-out expert trajectories and new random rollouts.
+"""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from simile_jax import adaboost, classifier, data, envs, networks, normalizer
+
+W = 10  # window
+N_TRAIN, N_TEST = 256, 512  # windows per side
+HID = 32
+K_EXPERT = 40
+
+
+def controller(obs, key):
+    del key
+    return (obs[:, 2] + 0.5 * obs[:, 3] > 0).astype(jnp.int32)
+
+
+def uniform_random(obs, key):
+    return jax.random.randint(key, (obs.shape[0],), 0, 2)
+
+
+class World:
+    """Expert demos, normaliser, and window samplers; built once for the module."""
+
+    def __init__(self):
+        self.env = env = envs.make("cartpole")
+
+        def run(key, n, steps, act_fn):
+            key_reset, key_steps = jax.random.split(key)
+            state = jax.vmap(env.reset)(jax.random.split(key_reset, n))
+
+            def body(state, key_t):
+                action = act_fn(state.obs, key_t)
+                nxt = jax.vmap(env.step)(state, action)
+                return nxt, (state.obs, action, nxt.done)
+
+            return jax.lax.scan(body, state, jax.random.split(key_steps, steps))[1]
+
+        self.run = jax.jit(run, static_argnums=(1, 2, 3))
+        obs, act, done = jax.device_get(self.run(jax.random.key(0), K_EXPERT, 200, controller))
+        assert not done[:-1].any() and done[-1].all(), "the controller should last the 200 steps"
+        meta = data.make_metadata(
+            task="cartpole",
+            episode_length=200,
+            observation_size=4,
+            action_size=2,
+            discrete=True,
+            expert_score_mean=200.0,
+            expert_score_std=0.0,
+            seed=0,
+        )
+        demos = data.demos_from_arrays(
+            [obs[:, k] for k in range(K_EXPERT)],
+            [act[:, k] for k in range(K_EXPERT)],
+            [np.ones(200)] * K_EXPERT,
+            meta,
+        )
+        self.train_demos, self.test_demos = data.train_test_split(demos)
+        self.stats = normalizer.update_stats(
+            normalizer.init_stats(4), jnp.asarray(self.train_demos.obs), jnp.asarray(self.train_demos.mask)
+        )
+        self.expert_train = self.expert_windows(jax.random.key(1), self.train_demos, N_TRAIN)
+        self.expert_test = self.expert_windows(jax.random.key(3), self.test_demos, N_TEST)
+        # train and test policy windows from one rollout (one compile), from different envs
+        both = self.policy_windows(jax.random.key(2), N_TRAIN + N_TEST)
+        self.policy_train = jax.tree.map(lambda x: x[:, :N_TRAIN], both)
+        self.policy_test = jax.tree.map(lambda x: x[:, N_TRAIN:], both)
+
+    def expert_windows(self, key, demos, n):
+        @jax.jit
+        def windows(key, stats, obs, mask, actions, lengths):
+            obs = normalizer.normalize(stats, obs) * mask[..., None]
+            obs = jnp.pad(obs, ((0, 0), (0, W), (0, 0)))  # at least W steps of padding
+            actions = jnp.pad(actions, ((0, 0), (0, W)))
+            return classifier.sample_expert_windows(key, obs, actions, lengths, W, n)
+
+        return windows(key, self.stats, demos.obs, demos.mask, demos.actions, demos.lengths)
+
+    def policy_windows(self, key, n, chunks=8):
+        """n windows cut from a random-policy rollout of n / chunks envs x chunks * W steps (auto-reset).
+
+        Window e * chunks + j is chunk j (in time) of env e: the first m * chunks windows are those
+        of envs 0..m-1, so a split there separates envs.
+        """
+        return jax.jit(self._policy_windows, static_argnums=(1, 2))(key, n, chunks)
+
+    def _policy_windows(self, key, n, chunks):
+        b = n // chunks
+        obs, act, done = self.run(key, b, chunks * W, uniform_random)
+        reset = jnp.concatenate([jnp.ones((1, b)), done[:-1]], axis=0)
+
+        def cut(x):  # [chunks * W, b, ...] -> [W, b * chunks, ...]
+            x = x.reshape((chunks, W, b) + x.shape[2:])
+            x = jnp.moveaxis(x, 0, 2)  # [W, b, chunks, ...]
+            return x.reshape((W, b * chunks) + x.shape[3:])
+
+        return classifier.SequenceBatch(
+            normalizer.normalize(self.stats, cut(obs)), cut(act), cut(reset).at[0].set(1.0), jnp.ones((W, n))
+        )
+
+
+class Trained:
+    def __init__(self, world, kind, fusion, num_steps=300, method="gail", **kwargs):
+        self.clf = networks.make_classifier(kind, 4, 2, True, HID)
+        make = classifier.make_gail if method == "gail" else classifier.make_irl
+        self.learner = make(self.clf, W, 3e-3, num_steps=num_steps, fusion=fusion, **kwargs)
+        self.init_state = self.learner.init(jax.random.key(5))
+        self.state, self.metrics = jax.jit(self.learner.update)(
+            self.init_state, world.expert_train, world.policy_train
+        )
+        self.scores = jax.jit(
+            lambda params, batch: self.clf.sequence(
+                params, self.clf.initial_carry(batch.obs.shape[1]), batch.obs, batch.action, batch.reset
+            )
+        )
+        self.reward = jax.jit(self.learner.reward)
+
+
+@pytest.fixture(scope="module")
+def world():
+    return World()
+
+
+@pytest.fixture(scope="module")
+def gail_mlp(world):
+    return Trained(world, "mlp", "none")
+
+
+@pytest.fixture(scope="module")
+def gail_lstm_ada(world):
+    return Trained(world, "lstm", "adaboost")
+
+
+def masked_mean(x, m):
+    x, m = np.asarray(x, np.float64), np.asarray(m, np.float64)
+    return float(np.sum(x * m) / np.sum(m))
+
+
+def log_sigmoid(x):
+    return -np.logaddexp(0.0, -np.asarray(x, np.float64))
+
+
+def gail_loss(h_e, h_p, expert, policy):
+    """The logistic loss, expert label 1, written out in numpy: -log D(expert) - log(1 - D(policy))."""
+    return masked_mean(-log_sigmoid(h_e), expert.mask) + masked_mean(
+        -log_sigmoid(-np.asarray(h_p)), policy.mask
+    )
+
+
+# ---------------------------------------------------------------------------------------------
+# Window sampling.
+# ---------------------------------------------------------------------------------------------
+
+
+def test_sample_expert_windows_are_contiguous_slices():
+    lengths = np.array([25, 8, 40])
+    t_pad = 40 + W
+    obs = np.zeros((3, t_pad, 4), np.float32)
+    actions = np.zeros((3, t_pad), np.int32)
+    for k, n in enumerate(lengths):
+        obs[k, :n, 0] = k + 1  # trajectory id (+1, so that padding reads 0)
+        obs[k, :n, 1] = np.arange(n)  # time
+        actions[k, :n] = (np.arange(n) + k) % 2
+    n_win = 3000
+    batch = jax.jit(classifier.sample_expert_windows, static_argnums=(4, 5))(
+        jax.random.key(0), jnp.asarray(obs), jnp.asarray(actions), jnp.asarray(lengths), W, n_win
+    )
+    assert batch.obs.shape == (W, n_win, 4) and batch.action.shape == (W, n_win)
+    b_obs, b_act, mask = np.asarray(batch.obs), np.asarray(batch.action), np.asarray(batch.mask)
+    np.testing.assert_array_equal(batch.reset[0], np.ones(n_win))
+    np.testing.assert_array_equal(batch.reset[1:], np.zeros((W - 1, n_win)))
+    k = b_obs[0, :, 0].astype(int) - 1  # [N] trajectory of each window (its first step is always real)
+    start = b_obs[0, :, 1].astype(int)
+    length = lengths[k]
+    assert np.all((0 <= start) & (start <= np.maximum(length - W, 0)))
+    t = start[None, :] + np.arange(W)[:, None]  # [W, N]
+    real = t < length[None, :]
+    np.testing.assert_array_equal(mask, real.astype(np.float32))
+    np.testing.assert_array_equal(b_obs[..., 1][real], t[real])
+    np.testing.assert_array_equal(b_obs[..., 0][real], np.broadcast_to(k + 1, (W, n_win))[real])
+    np.testing.assert_array_equal(b_obs[~real], 0.0)  # padding
+    np.testing.assert_array_equal(b_act[real], ((t + k[None, :]) % 2)[real])
+    assert real[:, k == 1].sum(0).max() == 8  # the short trajectory: 8 real steps, then padding
+    # every trajectory drawn about equally often, every start reached, including both ends
+    np.testing.assert_allclose(np.bincount(k, minlength=3) / n_win, 1 / 3, atol=0.04)
+    assert set(start[k == 0]) == set(range(0, 25 - W + 1))
+    assert set(start[k == 1]) == {0}
+    assert set(start[k == 2]) == set(range(0, 40 - W + 1))
+
+
+# ---------------------------------------------------------------------------------------------
+# GAIL.
+# ---------------------------------------------------------------------------------------------
+
+
+alphas_fn = jax.jit(adaboost.adaboost_alphas)
+fuse_fn = jax.jit(adaboost.fuse)
+
+
+def batch_alphas(h_e, h_p, expert, policy):
+    """AdaBoost weights over the expert (+1) and policy (-1) windows of a batch together."""
+    labels = np.concatenate([np.ones(h_e.shape[1]), -np.ones(h_p.shape[1])]).astype(np.float32)
+    return alphas_fn(np.concatenate([h_e, h_p], 1), labels, np.concatenate([expert.mask, policy.mask], 1))
+
+
+def test_gail_loss_and_metrics_match_formula(world):
+    """With one optimiser step, the reported loss is the logistic loss at the initial parameters."""
+    e, p = world.expert_train, world.policy_train
+    for kind, fusion in (("mlp", "none"), ("lstm", "adaboost")):
+        clf = networks.make_classifier(kind, 4, 2, True, 8)
+        scores = jax.jit(
+            lambda params, b, clf=clf: clf.sequence(
+                params, clf.initial_carry(N_TRAIN), b.obs, b.action, b.reset
+            )
+        )
+        learner = classifier.make_gail(clf, W, 1e-3, num_steps=1, fusion=fusion)
+        state = learner.init(jax.random.key(0))
+        np.testing.assert_array_equal(state.alphas, np.ones(W))
+        update = jax.jit(learner.update)
+        new, metrics = update(state, e, p)
+        h_e, h_p = np.asarray(scores(state.params, e)), np.asarray(scores(state.params, p))
+        if fusion == "none":
+            expected = gail_loss(h_e, h_p, e, p)
+            np.testing.assert_array_equal(new.alphas, np.ones(W))
+        else:
+            alphas = batch_alphas(h_e, h_p, e, p)
+            f_e, f_p = fuse_fn(h_e, alphas, e.mask), fuse_fn(h_p, alphas, p.mask)
+            expected = float(np.mean(-log_sigmoid(f_e)) + np.mean(-log_sigmoid(-np.asarray(f_p))))
+            # and the stored alphas are those of the updated parameters
+            np.testing.assert_allclose(
+                new.alphas,
+                batch_alphas(np.asarray(scores(new.params, e)), np.asarray(scores(new.params, p)), e, p),
+                rtol=1e-5,
+                atol=1e-6,
+            )
+        np.testing.assert_allclose(float(metrics["loss"]), expected, rtol=1e-5)
+        np.testing.assert_allclose(float(metrics["expert_accuracy"]), masked_mean(h_e > 0, e.mask), rtol=1e-6)
+        np.testing.assert_allclose(float(metrics["policy_accuracy"]), masked_mean(h_p < 0, p.mask), rtol=1e-6)
+        assert float(metrics["nonfinite"]) == 0
+        # a second call with the returned state does not recompile
+        update(new, e, p)
+        assert update._cache_size() == 1
+
+
+@pytest.mark.parametrize("trained", ["gail_mlp", "gail_lstm_ada"])
+def test_update_reduces_the_loss(world, trained, request):
+    t = request.getfixturevalue(trained)
+    e, p = world.expert_train, world.policy_train
+    before = gail_loss(t.scores(t.init_state.params, e), t.scores(t.init_state.params, p), e, p)
+    after = gail_loss(t.scores(t.state.params, e), t.scores(t.state.params, p), e, p)
+    np.testing.assert_allclose(before, 2 * np.log(2), atol=0.1)  # an untrained D is near 1/2
+    assert after < 0.5 * before
+    assert float(t.metrics["nonfinite"]) == 0
+
+
+def test_gail_mlp_heldout_accuracy(world, gail_mlp):
+    h_e = gail_mlp.scores(gail_mlp.state.params, world.expert_test)
+    h_p = gail_mlp.scores(gail_mlp.state.params, world.policy_test)
+    acc_e = masked_mean(np.asarray(h_e) > 0, world.expert_test.mask)
+    acc_p = masked_mean(np.asarray(h_p) < 0, world.policy_test.mask)
+    assert min(acc_e, acc_p) > 0.85 and (acc_e + acc_p) / 2 > 0.9, (acc_e, acc_p)
+
+
+def test_gail_lstm_adaboost_heldout_accuracy(world, gail_lstm_ada):
+    t = gail_lstm_ada
+    alphas = np.asarray(t.state.alphas)
+    assert alphas.sum() > 0 and alphas.min() >= 0
+    e, p = world.expert_test, world.policy_test
+    f_e = np.asarray(fuse_fn(t.scores(t.state.params, e), alphas, e.mask))
+    f_p = np.asarray(fuse_fn(t.scores(t.state.params, p), alphas, p.mask))
+    acc_e, acc_p = float(np.mean(f_e > 0)), float(np.mean(f_p < 0))  # one decision per window
+    assert min(acc_e, acc_p) > 0.85 and (acc_e + acc_p) / 2 > 0.9, (acc_e, acc_p)
+
+
+def test_adaboost_alphas_stored_after_update(world, gail_lstm_ada):
+    t = gail_lstm_ada
+    e, p = world.expert_train, world.policy_train
+    expected = batch_alphas(
+        np.asarray(t.scores(t.state.params, e)), np.asarray(t.scores(t.state.params, p)), e, p
+    )
+    np.testing.assert_allclose(t.state.alphas, expected, rtol=1e-5, atol=1e-6)
+
+
+def test_gail_reward_signs_and_values(world, gail_mlp):
+    t = gail_mlp
+    batch = world.policy_test
+    h = np.asarray(t.scores(t.state.params, batch), np.float64)
+    positive = np.asarray(t.reward(t.state, batch))
+    negative_learner = classifier.make_gail(t.clf, W, 1e-3, reward_form="negative")
+    negative = np.asarray(jax.jit(negative_learner.reward)(t.state, batch))
+    assert positive.shape == negative.shape == (W, N_TEST)
+    assert positive.min() > 0 and negative.max() < 0
+    d = 1.0 / (1.0 + np.exp(-h))  # D, the probability of "expert"
+    np.testing.assert_allclose(positive, -np.log1p(-d), rtol=1e-4, atol=1e-6)  # -log(1 - D)
+    np.testing.assert_allclose(negative, np.log(d), rtol=1e-4, atol=1e-6)  # log D
+    np.testing.assert_allclose(positive + negative, h, rtol=1e-5, atol=1e-5)  # softplus(h) - softplus(-h) = h
+    # the expert's steps earn more than the random policy's
+    r_e = t.reward(t.state, world.expert_test)
+    assert masked_mean(r_e, world.expert_test.mask) > 2 * float(np.mean(positive))
+
+
+def test_gail_adaboost_reward_weighted_by_alphas(world, gail_lstm_ada):
+    t = gail_lstm_ada
+    batch = world.policy_test
+    h = np.asarray(t.scores(t.state.params, batch), np.float64)
+    alphas = np.asarray(t.state.alphas, np.float64)
+    weights = alphas / alphas.mean()
+    reward = np.asarray(t.reward(t.state, batch))
+    np.testing.assert_allclose(reward, np.logaddexp(0.0, h) * weights[:, None], rtol=1e-5, atol=1e-7)
+    # never negative; exactly zero only at steps whose weak classifier got alpha = 0
+    assert reward.min() >= 0
+    live = alphas > 0
+    assert reward[live].min() > 0
+    np.testing.assert_array_equal(reward[~live], 0.0)
+
+
+# ---------------------------------------------------------------------------------------------
+# IRL.
+# ---------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("kind,fusion", [("mlp", "none"), ("lstm", "adaboost")])
+def test_irl_rewards_bounded_and_ordered(world, kind, fusion):
+    r_max = 0.5
+    t = Trained(world, kind, fusion, num_steps=150, method="irl", r_max=r_max)
+    e, p = world.expert_train, world.policy_train
+
+    def gap(params):
+        r_p = r_max * np.tanh(np.asarray(t.scores(params, p), np.float64))
+        r_e = r_max * np.tanh(np.asarray(t.scores(params, e), np.float64))
+        return masked_mean(r_p, p.mask) - masked_mean(r_e, e.mask)
+
+    assert gap(t.state.params) < gap(t.init_state.params) - 0.3  # the update lowers the reward gap
+    alphas = np.asarray(t.state.alphas, np.float64)
+    weights = alphas / alphas.mean() if fusion == "adaboost" else np.ones(W)
+    for batch in (world.expert_test, world.policy_test):
+        r = np.asarray(t.reward(t.state, batch))
+        h = np.asarray(t.scores(t.state.params, batch), np.float64)
+        np.testing.assert_allclose(r, r_max * np.tanh(h) * weights[:, None], rtol=1e-5, atol=1e-6)
+        # R = r_max tanh(h) lies in [-r_max, r_max]; AdaBoost's per-step weights (mean 1) scale it
+        assert np.all(np.abs(r) <= r_max * weights[:, None] + 1e-6)
+        if fusion == "none":
+            assert np.all(np.abs(r) <= r_max)
+    r_e = masked_mean(t.reward(t.state, world.expert_test), world.expert_test.mask)
+    r_p = masked_mean(t.reward(t.state, world.policy_test), world.policy_test.mask)
+    assert r_e > r_p + 0.2
+
+
+def test_unknown_switches_raise():
+    clf = networks.make_classifier("mlp", 4, 2, True, 4)
+    with pytest.raises(ValueError, match="unknown fusion 'boost'"):
+        classifier.make_gail(clf, W, 1e-3, fusion="boost")
+    with pytest.raises(ValueError, match="unknown reward_form 'zero'"):
+        classifier.make_gail(clf, W, 1e-3, reward_form="zero")
+    with pytest.raises(ValueError, match="unknown fusion"):
+        classifier.make_irl(clf, W, 1e-3, fusion="x")

@@ -1,0 +1,276 @@
+"""Tests of simile_jax.cli error paths: status 2, one line on stderr, nothing deleted.
+
+No test here trains anything: every refusal comes before the first jitted iteration. The one
+success path is `eval` of a small saved policy (a 200-step jitted evaluation).
+"""
+
+import json
+
+import jax
+import numpy as np
+import pytest
+
+from simile_jax import cli, data, networks, normalizer, policy_io
+
+
+def write_demos(path, task="cartpole", obs_size=4, action_size=2, k=3, length=20):
+    rng = np.random.default_rng(0)
+    meta = data.make_metadata(
+        task=task,
+        episode_length=200,
+        observation_size=obs_size,
+        action_size=action_size,
+        discrete=True,
+        expert_score_mean=float(length),
+        expert_score_std=0.0,
+        seed=0,
+    )
+    demos = data.demos_from_arrays(
+        [rng.normal(size=(length, obs_size)).astype(np.float32) for _ in range(k)],
+        [rng.integers(0, action_size, length) for _ in range(k)],
+        [np.ones(length) for _ in range(k)],
+        meta,
+    )
+    data.save_demos(path, demos)
+    return path
+
+
+@pytest.fixture(scope="module")
+def demos_file(tmp_path_factory):
+    return write_demos(tmp_path_factory.mktemp("demos") / "cartpole.npz")
+
+
+@pytest.fixture(scope="module")
+def policy_dir(tmp_path_factory):
+    policy = networks.make_policy("mlp", 4, 2, True, 8)
+    folder = tmp_path_factory.mktemp("policies") / "cartpole_policy"
+    policy_io.save_policy(
+        folder,
+        policy.init(jax.random.key(0)),
+        normalizer.init_stats(4),
+        task="cartpole",
+        kind="mlp",
+        hidden_size=8,
+        observation_size=4,
+        action_size=2,
+        discrete=True,
+    )
+    return folder
+
+
+def run_error(capsys, argv, *fragments):
+    """Runs the CLI, expects status 2 and exactly one stderr line holding every fragment."""
+    capsys.readouterr()
+    status = cli.main([str(a) for a in argv])
+    out, err = capsys.readouterr()
+    assert status == 2, (status, out, err)
+    lines = err.strip().splitlines()
+    assert len(lines) == 1, err
+    assert lines[0].startswith("simile-jax"), lines[0]
+    for fragment in fragments:
+        assert fragment in lines[0], (fragment, lines[0])
+    return lines[0]
+
+
+def train_args(demos, out, env="cartpole", method="gail", *extra):
+    return [
+        "train",
+        "--env",
+        env,
+        "--method",
+        method,
+        "--demos",
+        demos,
+        "--out",
+        out,
+        "--iterations",
+        10,
+        "--num-envs",
+        8,
+        *extra,
+    ]
+
+
+def snapshot(folder):
+    return {p.relative_to(folder): p.read_bytes() for p in folder.rglob("*") if p.is_file()}
+
+
+# ---------------------------------------------------------------------------------------------
+# train.
+# ---------------------------------------------------------------------------------------------
+
+
+def test_unknown_env(capsys, demos_file, tmp_path):
+    run_error(
+        capsys, train_args(demos_file, tmp_path / "out", env="cartpol"), "unknown env 'cartpol'", "cartpole"
+    )
+    assert not (tmp_path / "out").exists()
+
+
+def test_unknown_method(capsys, demos_file, tmp_path):
+    run_error(
+        capsys,
+        train_args(demos_file, tmp_path / "out", method="gial"),
+        "unknown method 'gial'",
+        "gail+simile",
+    )
+    run_error(
+        capsys,
+        train_args(demos_file, tmp_path / "out", "cartpole", "dagger", "--simile"),
+        "unknown method 'dagger+simile'",
+    )
+    assert not (tmp_path / "out").exists()
+
+
+def test_missing_demos_file(capsys, tmp_path):
+    missing = tmp_path / "nope.npz"
+    run_error(capsys, train_args(missing, tmp_path / "out"), str(missing), "no such file")
+    assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize(
+    "content",
+    [b"", b"not a zip file at all", b"PK\x03\x04 truncated zip"],
+    ids=["empty", "text", "truncated"],
+)
+def test_malformed_demos_file(capsys, tmp_path, content):
+    bad = tmp_path / "bad.npz"
+    bad.write_bytes(content)
+    run_error(capsys, train_args(bad, tmp_path / "out"), "demo file", "field 'file'")
+    assert bad.read_bytes() == content  # only read
+
+
+def test_demos_with_wrong_keys(capsys, tmp_path):
+    bad = tmp_path / "keys.npz"
+    np.savez(bad, obs=np.zeros((1, 2, 4), np.float32))
+    run_error(capsys, train_args(bad, tmp_path / "out"), "demo file")
+
+
+def test_demos_of_another_task(capsys, tmp_path):
+    acrobot = write_demos(tmp_path / "acrobot.npz", task="acrobot", obs_size=6, action_size=3)
+    run_error(capsys, train_args(acrobot, tmp_path / "out"), "metadata.", "another environment")
+    # same spaces, another name
+    renamed = write_demos(tmp_path / "gym.npz", task="CartPole-v1")
+    run_error(capsys, train_args(renamed, tmp_path / "out"), "metadata.task", "CartPole-v1")
+    assert not (tmp_path / "out").exists()
+
+
+def test_existing_output_folder_without_overwrite(capsys, demos_file, tmp_path):
+    out = tmp_path / "results"
+    (out / "old").mkdir(parents=True)
+    (out / "evaluation.json").write_text('{"final_return": 200}')
+    (out / "old" / "metrics.csv").write_text("seed,iteration\n0,1\n")
+    before = snapshot(out)
+    run_error(capsys, train_args(demos_file, out), str(out), "--overwrite")
+    assert snapshot(out) == before  # nothing deleted or changed
+    assert sorted(p.name for p in out.iterdir()) == ["evaluation.json", "old"]
+
+
+@pytest.mark.parametrize("seeds", ["0", "-3", "two"])
+def test_bad_seeds(capsys, demos_file, tmp_path, seeds):
+    argv = [
+        "train",
+        "--env",
+        "cartpole",
+        "--method",
+        "gail",
+        "--seeds",
+        seeds,
+        "--demos",
+        demos_file,
+        "--out",
+        tmp_path / "out",
+    ]
+    run_error(capsys, argv, "--seeds")
+    assert not (tmp_path / "out").exists()
+
+
+def test_bad_options(capsys, demos_file, tmp_path):
+    run_error(capsys, ["train", "--env", "cartpole"], "required", "--method")
+    run_error(
+        capsys,
+        train_args(demos_file, tmp_path / "o", "cartpole", "gail", "--iterations", "0"),
+        "--iterations",
+    )
+    run_error(capsys, ["frobnicate"], "invalid choice", "frobnicate")
+    run_error(capsys, [], "required")
+    run_error(
+        capsys,
+        train_args(demos_file, tmp_path / "o", "cartpole", "gail", "--simile", "--no-simile"),
+        "not allowed with",
+    )
+
+
+# ---------------------------------------------------------------------------------------------
+# The other commands.
+# ---------------------------------------------------------------------------------------------
+
+
+def test_compare_unknown_method(capsys, demos_file, tmp_path):
+    run_error(
+        capsys,
+        ["compare", "--demos", demos_file, "--methods", "bc", "gial", "--out", tmp_path / "c"],
+        "unknown method 'gial'",
+    )
+    assert not (tmp_path / "c").exists()
+
+
+def test_expert_refuses_a_folder_holding_a_policy(capsys, policy_dir):
+    before = snapshot(policy_dir)
+    run_error(
+        capsys, ["expert", "--env", "cartpole", "--out", policy_dir, "--iterations", 1], "already holds"
+    )
+    assert snapshot(policy_dir) == before
+
+
+def test_demos_refuses_an_existing_file(capsys, demos_file, policy_dir):
+    before = demos_file.read_bytes()
+    run_error(
+        capsys,
+        ["demos", "--env", "cartpole", "--expert", policy_dir, "--trajectories", 2, "--out", demos_file],
+        "exists",
+        "--overwrite",
+    )
+    assert demos_file.read_bytes() == before
+
+
+def test_demos_with_an_expert_of_another_task(capsys, policy_dir, tmp_path):
+    run_error(
+        capsys,
+        [
+            "demos",
+            "--env",
+            "acrobot",
+            "--expert",
+            policy_dir,
+            "--trajectories",
+            2,
+            "--out",
+            tmp_path / "d.npz",
+        ],
+        "holds a policy for 'cartpole', not 'acrobot'",
+    )
+    assert not (tmp_path / "d.npz").exists()
+
+
+def test_eval_errors(capsys, policy_dir, tmp_path):
+    run_error(capsys, ["eval", "--policy", tmp_path / "none", "--env", "cartpole"], "policy.json is missing")
+    run_error(capsys, ["eval", "--policy", policy_dir, "--env", "acrobot"], "holds a policy for 'cartpole'")
+    run_error(capsys, ["eval", "--policy", policy_dir, "--env", "cartpoles"], "unknown env 'cartpoles'")
+    garbled = tmp_path / "garbled"
+    garbled.mkdir()
+    (garbled / "policy.json").write_text("{not json")
+    run_error(capsys, ["eval", "--policy", garbled, "--env", "cartpole"], "not valid JSON")
+
+
+def test_eval_success(capsys, policy_dir):
+    capsys.readouterr()
+    status = cli.main(
+        ["eval", "--policy", str(policy_dir), "--env", "cartpole", "--episodes", "4", "--seed", "1"]
+    )
+    out, _ = capsys.readouterr()
+    assert status == 0
+    result = json.loads(out.strip().splitlines()[-1])
+    assert result["episodes"] == 4 and result["env"] == "cartpole"
+    # a near-uniform random policy on cartpole: short episodes, at least 1 step each
+    assert 1.0 <= result["return_mean"] < 100.0 and result["return_std"] >= 0

@@ -1,0 +1,105 @@
+"""The training iteration: one XLA program, compiled once; seeds vmapped equal separate runs."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from simile_jax import data, envs, expert, networks, normalizer, train
+
+
+@pytest.fixture(scope="module")
+def env():
+    return envs.make("cartpole", episode_length=30)
+
+
+@pytest.fixture(scope="module")
+def demos(env):
+    """Demonstrations from a hand-written controller (push towards the pole's fall)."""
+    policy = networks.make_policy("mlp", env.observation_size, env.action_size, True, 4)
+    params = jax.tree.map(jnp.zeros_like, policy.init(jax.random.key(0)))
+    # logits = feat @ W + b; with a zero torso the head sees tanh(0) = 0, so steer with the bias only:
+    # a poor but valid expert, enough to exercise the data path.
+    obs, actions, rewards = expert.sample_trajectories(env, policy, params, normalizer.init_stats(4),
+                                                       jax.random.key(1), 6)
+    meta = data.make_metadata(task=env.name, episode_length=env.episode_length, observation_size=4,
+                              action_size=2, discrete=True, expert_score_mean=0.0, expert_score_std=0.0, seed=0)
+    return data.demos_from_arrays(obs, actions, rewards, meta, max_length=env.episode_length)
+
+
+def small_config(**changes):
+    base = dict(num_envs=8, rollout_length=10, num_iterations=3, eval_every=3, eval_episodes=2, hidden_size=16,
+                value_epochs=1, value_minibatches=2)
+    base.update(changes)
+    return train.TrainConfig(**base)
+
+
+SIMILE = dict(method="gail", policy="lstm", classifier="lstm", fusion="adaboost")
+
+
+def test_iteration_compiles_once_without_host_callbacks(env, demos):
+    trainer = train.make_trainer(small_config(**SIMILE), env, demos)
+    traces = []
+
+    def counted(state):
+        traces.append(1)
+        return trainer.iteration(state)
+
+    step = jax.jit(counted)
+    state = jax.jit(trainer.init)(jax.random.key(0))
+    state, _ = step(state)
+    state, metrics = step(state)
+    jax.block_until_ready(state)
+    assert len(traces) == 1
+    hlo = jax.jit(trainer.iteration).lower(state).as_text()
+    for marker in ("callback", "host_compute", "outfeed", "infeed"):
+        assert marker not in hlo.lower(), f"the iteration's program holds a {marker}"
+    assert np.isfinite(float(metrics["trpo/kl"]))
+
+
+@pytest.mark.parametrize("switches", [SIMILE, dict(method="irl", policy="lstm", classifier="lstm",
+                                                      fusion="adaboost"), dict(method="rl")],
+                         ids=["gail+simile", "irl+simile", "rl"])
+def test_vmapped_seeds_equal_separate_runs(env, demos, switches):
+    config = small_config(**switches)
+    train_fn = train.make_train(config, env, demos if switches["method"] != "rl" else None)
+    keys = jax.random.split(jax.random.key(42), 3)
+    batched, _ = jax.jit(jax.vmap(train_fn))(keys)
+    single = jax.jit(train_fn)
+    for i in range(3):
+        alone, _ = single(keys[i])
+        for a, b in zip(jax.tree.leaves(alone.policy_params), jax.tree.leaves(batched.policy_params), strict=True):
+            a, b = np.asarray(a, np.float64), np.asarray(b[i], np.float64)
+            assert np.linalg.norm(b - a) <= 1e-4 * np.linalg.norm(a) + 1e-7, "seed differs from its separate run"
+
+
+def test_hyperparameters_are_traced_leaves(env, demos):
+    """A sweep vmaps over learning rates and coefficients in one program."""
+    config = small_config(method="gail")
+
+    def run(lr, max_kl):
+        return train.make_train(config.replace(classifier_lr=lr, max_kl=max_kl), env, demos)(jax.random.key(0))[0]
+
+    states = jax.jit(jax.vmap(run))(jnp.array([1e-3, 1e-2]), jnp.array([0.01, 0.02]))
+    w = jax.tree.leaves(states.classifier_state.params)[0]
+    assert not np.allclose(w[0], w[1])
+
+
+@pytest.mark.parametrize("change, message", [
+    (dict(method="dagger"), "unknown method"), (dict(policy="gru"), "unknown policy"),
+    (dict(fusion="vote"), "unknown fusion"), (dict(num_envs=0), "num_envs"),
+    (dict(num_iterations=7, eval_every=3), "multiple of eval_every"), (dict(gamma=1.5), "gamma"),
+    (dict(max_kl=0.0), "max_kl"), (dict(method="rl", fusion="adaboost"), "adaboost"),
+])
+def test_bad_configs_are_refused(env, demos, change, message):
+    with pytest.raises(ValueError, match=message):
+        train.make_trainer(small_config(**change), env, demos)
+
+
+def test_iterations_to_fraction():
+    returns = jnp.array([20.0, 100.0, 185.0, 195.0, 200.0])
+    its = jnp.array([10, 20, 30, 40, 50])
+    # normalised with expert 200, random 20: 0, .44, .917, .972, 1
+    assert int(train.iterations_to_fraction(returns, its, 0.9, 200.0, 20.0)) == 30
+    assert int(train.iterations_to_fraction(returns, its, 0.95, 200.0, 20.0)) == 40
+    assert int(train.iterations_to_fraction(returns[:2], its[:2], 0.9, 200.0, 20.0)) == -1
