@@ -1,2 +1,3 @@
-import importlib.metadata as _m
-__version__ = '0.1.0'
+"""simile-jax: imitation learning with sequential information (SIMILE) in JAX."""
+
+__version__ = "0.1.0"

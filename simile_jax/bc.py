@@ -9,8 +9,6 @@ the parameters with the best one are returned.
 
 from __future__ import annotations
 
-from typing import Any
-
 import flax.struct
 import jax
 import jax.numpy as jnp

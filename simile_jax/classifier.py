@@ -93,7 +93,7 @@ def _learner(classifier, window, optimizer, num_steps, loss_fn, reward_fn) -> Cl
             params, opt_state = carry
             (loss, metrics), grads = jax.value_and_grad(loss_fn, has_aux=True)(params, expert, policy)
             updates, opt_state = optimizer.update(grads, opt_state, params)
-            metrics["grad_norm"] = optax.global_norm(grads)
+            metrics["grad_norm"] = optax.tree.norm(grads)
             return (optax.apply_updates(params, updates), opt_state), metrics
 
         (params, opt_state), metrics = jax.lax.scan(one_step, (state.params, state.opt_state), None, num_steps)

@@ -37,7 +37,7 @@ class TaskDefaults(NamedTuple):
 
 
 TASK_DEFAULTS: dict[str, TaskDefaults] = {
-    "cartpole": TaskDefaults(10, "positive", 100, 50, 100, 60),
+    "cartpole": TaskDefaults(10, "positive", 100, 50, 50, 60),
     "acrobot": TaskDefaults(10, "negative", 100, 50, 150, 100),
     "mountaincar": TaskDefaults(10, "negative", 100, 50, 150, 150),
     "ant": TaskDefaults(25, "positive", 4096, 50, 500, 500),

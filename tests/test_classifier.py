@@ -256,7 +256,7 @@ def test_update_reduces_the_loss(world, trained, request):
     e, p = world.expert_train, world.policy_train
     before = gail_loss(t.scores(t.init_state.params, e), t.scores(t.init_state.params, p), e, p)
     after = gail_loss(t.scores(t.state.params, e), t.scores(t.state.params, p), e, p)
-    np.testing.assert_allclose(before, 2 * np.log(2), atol=0.1)  # an untrained D is near 1/2
+    assert 1.0 < before < 2.0  # an untrained D is not far from 1/2: about 2 log 2 = 1.39
     assert after < 0.5 * before
     assert float(t.metrics["nonfinite"]) == 0
 

@@ -274,3 +274,29 @@ def test_eval_success(capsys, policy_dir):
     assert result["episodes"] == 4 and result["env"] == "cartpole"
     # a near-uniform random policy on cartpole: short episodes, at least 1 step each
     assert 1.0 <= result["return_mean"] < 100.0 and result["return_std"] >= 0
+
+
+def test_eval_of_the_shipped_cartpole_expert(capsys):
+    from simile_jax import assets
+
+    expert = assets.expert_path("cartpole")
+    if not (expert / "policy.json").exists():
+        pytest.skip("no shipped cartpole expert")
+    capsys.readouterr()
+    status = cli.main(
+        ["eval", "--policy", str(expert), "--env", "cartpole", "--episodes", "8", "--deterministic"]
+    )
+    out, _ = capsys.readouterr()
+    assert status == 0
+    assert json.loads(out.strip().splitlines()[-1])["return_mean"] >= 195.0
+
+
+def test_shipped_demos_of_another_task(capsys, tmp_path):
+    from simile_jax import assets
+
+    try:
+        acrobot = assets.demos_path("acrobot")
+    except FileNotFoundError:
+        pytest.skip("no shipped acrobot demos")
+    run_error(capsys, train_args(acrobot, tmp_path / "out"), "acrobot", "another environment")
+    assert not (tmp_path / "out").exists()

@@ -1,0 +1,95 @@
+"""End-to-end training throughput: seconds per iteration and env steps/s of each method.
+
+    python benchmarks/train_throughput.py --tasks cartpole --methods rl gail gail+simile --num-envs 100
+    python benchmarks/train_throughput.py --tasks hopper ant --num-envs 4096 16384 --out ...
+
+One iteration is the whole jitted program (rollout, classifier update, GAE, TRPO, value fit).
+Compile time of the first call is reported apart; the steady state is the median over repeats of
+`--iterations` iterations run in one `lax.scan`. Demonstrations for the imitation methods are
+sampled from a randomly initialised policy: their content does not change the cost. Env steps/s
+= num_envs * rollout_length / seconds per iteration; compare it with env_throughput.py's raw
+figure at the same batch.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+import jax  # noqa: E402
+
+from benchmarks.common import device_slug, median_seconds, write_results  # noqa: E402
+from simile_jax import envs, expert, methods, networks, normalizer, train  # noqa: E402
+
+
+def random_demos(env, num_trajectories: int = 10):
+    policy = networks.make_policy("mlp", env.observation_size, env.action_size, env.discrete, 16)
+    params = policy.init(jax.random.key(0))
+    return expert.sample_demos(env, policy, params, normalizer.init_stats(env.observation_size),
+                               jax.random.key(1), num_trajectories, seed=0)
+
+
+def peak_memory_bytes():
+    stats = jax.devices()[0].memory_stats() or {}
+    return stats.get("peak_bytes_in_use")
+
+
+def bench(env, demos, method: str, num_envs: int, rollout_length: int, iterations: int, repeats: int,
+          hidden_size: int) -> dict:
+    switches = {"rl": dict(method="rl")}.get(method) or methods.method_switches(method)
+    config = train.TrainConfig(num_envs=num_envs, rollout_length=rollout_length, num_iterations=iterations,
+                               eval_every=iterations, hidden_size=hidden_size, **switches)
+    trainer = train.make_trainer(config, env, demos if switches["method"] != "rl" else None)
+    state = jax.jit(trainer.init)(jax.random.key(0))
+    run_iterations = jax.jit(lambda s: jax.lax.scan(lambda c, _: trainer.iteration(c), s, None, iterations))
+    t0 = time.perf_counter()
+    compiled = run_iterations.lower(state).compile()
+    compile_s = time.perf_counter() - t0
+    state_box = [jax.block_until_ready(compiled(state)[0])]  # warm-up
+
+    def once():
+        state_box[0] = jax.block_until_ready(compiled(state_box[0])[0])
+
+    seconds, samples = median_seconds(once, repeats)
+    per_iteration = seconds / iterations
+    return {"task": env.name, "method": method, "num_envs": num_envs, "rollout_length": rollout_length,
+            "hidden_size": hidden_size, "compile_seconds": compile_s, "seconds_per_iteration": per_iteration,
+            "env_steps_per_second": num_envs * rollout_length / per_iteration,
+            "samples_seconds": samples, "iterations_per_sample": iterations,
+            "peak_memory_bytes": peak_memory_bytes()}
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--tasks", nargs="+", default=["cartpole"], choices=envs.NAMES)
+    parser.add_argument("--methods", nargs="+", default=["rl", "gail", "gail+simile", "irl", "irl+simile"])
+    parser.add_argument("--num-envs", nargs="+", type=int, default=[100])
+    parser.add_argument("--rollout-length", type=int, default=50)
+    parser.add_argument("--hidden-size", type=int, default=100)
+    parser.add_argument("--iterations", type=int, default=3, help="iterations per timed sample")
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--out", default=None)
+    args = parser.parse_args()
+    out = args.out or f"benchmarks/results/train_throughput_{device_slug()}.json"
+    results = []
+    for task in args.tasks:
+        env = envs.make(task)
+        demos = random_demos(env)
+        for num_envs in args.num_envs:
+            for method in args.methods:
+                r = bench(env, demos, method, num_envs, args.rollout_length, args.iterations, args.repeats,
+                          args.hidden_size)
+                results.append(r)
+                print(f"{task:12s} {method:14s} B={num_envs:6d} T={args.rollout_length}: "
+                      f"{r['seconds_per_iteration'] * 1e3:9.1f} ms/iter  {r['env_steps_per_second']:12.0f} steps/s  "
+                      f"compile {r['compile_seconds']:5.1f} s  peak {r['peak_memory_bytes']}", flush=True)
+                write_results(out, results)
+    print(f"wrote {out}")
+
+
+if __name__ == "__main__":
+    main()
