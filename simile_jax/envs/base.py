@@ -15,6 +15,7 @@ Everything is pure and unbatched: callers ``jax.vmap`` over environments and ``j
 
 from __future__ import annotations
 
+import operator
 from typing import Any, Protocol, runtime_checkable
 
 import jax
@@ -124,12 +125,16 @@ class Env:
     """
 
     def __init__(self, task: Task, episode_length: int):
-        if isinstance(episode_length, bool) or not isinstance(episode_length, int) or episode_length < 1:
+        try:
+            length = operator.index(episode_length)
+        except TypeError:
+            length = 0
+        if isinstance(episode_length, bool) or length < 1:
             raise ValueError(f"episode_length must be a positive int, got {episode_length!r}")
         self.task = task
         self.name = task.name
         self.discrete = bool(task.discrete)
-        self.episode_length = int(episode_length)
+        self.episode_length = int(length)
 
     @property
     def observation_size(self) -> int:
