@@ -139,9 +139,15 @@ def make_gail(classifier: Classifier, window: int, learning_rate, num_steps: int
 
 
 def make_irl(classifier: Classifier, window: int, learning_rate, num_steps: int = 1,
-             fusion: str = "none", r_max=1.0, weight_decay=1e-3) -> ClassifierLearner:
-    """Vanilla IRL's reward network (Algorithm 1): `R = r_max * tanh(h)`, minimising the reward gap."""
-    _check(fusion)
+             fusion: str = "none", r_max=1.0, weight_decay=1e-3, reward_form: str = "positive") -> ClassifierLearner:
+    """Vanilla IRL's reward network (Algorithm 1): `R = r_max * tanh(h)`, minimising the reward gap.
+
+    The policy is given `R + r_max` in [0, 2 r_max] (`reward_form="positive"`) or `R - r_max` in
+    [-2 r_max, 0] (`"negative"`): the gap is blind to a constant, but where episodes end the sign
+    decides whether the agent seeks or avoids the end (docs/simile.md).
+    """
+    _check(fusion, reward_form)
+    shift = r_max if reward_form == "positive" else -r_max
     optimizer = optax.adamw(learning_rate, weight_decay=weight_decay)
 
     def loss_fn(params, expert, policy, return_alphas=False):
@@ -163,7 +169,7 @@ def make_irl(classifier: Classifier, window: int, learning_rate, num_steps: int 
         return gap, metrics
 
     def reward_fn(scores):
-        return r_max * jnp.tanh(scores)
+        return r_max * jnp.tanh(scores) + shift
 
     return _learner(classifier, window, optimizer, num_steps, loss_fn, reward_fn)
 

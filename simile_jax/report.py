@@ -30,8 +30,12 @@ def table1_row(task: str, results: dict[str, dict]) -> str:
     for key in ("expert", "random"):
         value = paper.get((paper_task, _PAPER_METHOD[key]))
         ours = ""
-        if key == "expert" and results:
-            ours = f"{next(iter(results.values()))['expert_score']:.2f} (demonstrations)"
+        first = next(iter(results.values()), {})
+        if key == "expert" and "expert_score" in first:
+            ours = f"{first['expert_score']:.2f} (demonstrations)"
+        scored = [r for r in results.values() if "random_score" in r]
+        if key == "random" and scored:
+            ours = f"{scored[0]['random_score']:.2f} (uniform random actions)"
         lines.append(f"| {key} | {ours} | {_fmt(value)} |")
     for method, summary in results.items():
         ret = summary["final_return"]

@@ -45,7 +45,7 @@ class TrainConfig:
     policy: str = _static("mlp")  # policy torso: "mlp" or "lstm" (SIMILE)
     classifier: str = _static("mlp")  # discriminator / reward-net torso: "mlp" or "lstm"
     fusion: str = _static("none")  # per-step output fusion: "none" or "adaboost"
-    reward_form: str = _static("positive")  # GAIL reward sign: "positive" (-log(1-D)) or "negative" (log D)
+    reward_form: str = _static("positive")  # reward sign: "positive" (GAIL -log(1-D), IRL R + r_max) or "negative"
     num_envs: int = _static(100)  # B, parallel environments
     rollout_length: int = _static(50)  # T, steps per env per iteration (also the classifier window)
     num_iterations: int = _static(100)  # total iterations of `train`
@@ -178,7 +178,7 @@ def make_trainer(config: TrainConfig, env, demos=None) -> Trainer:
                                            cfg.reward_form, cfg.classifier_weight_decay)
         else:
             learner = classifier.make_irl(net, T, cfg.classifier_lr, cfg.classifier_steps, cfg.fusion, cfg.r_max,
-                                          cfg.classifier_weight_decay)
+                                          cfg.classifier_weight_decay, cfg.reward_form)
 
     def init(key):
         key_policy, key_value, key_classifier, key_env, key_run = jax.random.split(key, 5)

@@ -344,11 +344,12 @@ def test_irl_rewards_bounded_and_ordered(world, kind, fusion):
     for batch in (world.expert_test, world.policy_test):
         r = np.asarray(t.reward(t.state, batch))
         h = np.asarray(t.scores(t.state.params, batch), np.float64)
-        np.testing.assert_allclose(r, r_max * np.tanh(h) * weights[:, None], rtol=1e-5, atol=1e-6)
-        # R = r_max tanh(h) lies in [-r_max, r_max]; AdaBoost's per-step weights (mean 1) scale it
-        assert np.all(np.abs(r) <= r_max * weights[:, None] + 1e-6)
+        # the policy gets R + r_max (reward_form "positive", the default) in [0, 2 r_max], scaled by
+        # AdaBoost's per-step weights (mean 1)
+        np.testing.assert_allclose(r, (r_max * np.tanh(h) + r_max) * weights[:, None], rtol=1e-5, atol=1e-6)
+        assert np.all(r >= -1e-6) and np.all(r <= 2 * r_max * weights[:, None] + 1e-6)
         if fusion == "none":
-            assert np.all(np.abs(r) <= r_max)
+            assert np.all(r <= 2 * r_max)
     r_e = masked_mean(t.reward(t.state, world.expert_test), world.expert_test.mask)
     r_p = masked_mean(t.reward(t.state, world.policy_test), world.policy_test.mask)
     assert r_e > r_p + 0.2
@@ -362,3 +363,15 @@ def test_unknown_switches_raise():
         classifier.make_gail(clf, W, 1e-3, reward_form="zero")
     with pytest.raises(ValueError, match="unknown fusion"):
         classifier.make_irl(clf, W, 1e-3, fusion="x")
+    with pytest.raises(ValueError, match="unknown reward_form"):
+        classifier.make_irl(clf, W, 1e-3, reward_form="zero")
+
+
+def test_irl_negative_form_is_never_positive():
+    clf = networks.make_classifier("mlp", 4, 2, True, 4)
+    learner = classifier.make_irl(clf, 3, 1e-3, r_max=2.0, reward_form="negative")
+    state = learner.init(jax.random.key(0))
+    obs = jax.random.normal(jax.random.key(1), (3, 5, 4)) * 10
+    batch = classifier.SequenceBatch(obs, jnp.zeros((3, 5), jnp.int32), jnp.zeros((3, 5)), jnp.ones((3, 5)))
+    r = np.asarray(learner.reward(state, batch))
+    assert np.all(r <= 0) and np.all(r >= -4.0)
