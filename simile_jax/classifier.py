@@ -64,6 +64,16 @@ def _masked_mean(x, mask):
     return jnp.sum(x * mask) / jnp.maximum(jnp.sum(mask), 1.0)
 
 
+def _metrics(loss, expert_scores, policy_scores, expert: SequenceBatch, policy: SequenceBatch) -> dict:
+    """Loss, per-step accuracy on each side (sign of the score) and the count of non-finite scores."""
+    return {
+        "loss": loss,
+        "expert_accuracy": _masked_mean(expert_scores > 0, expert.mask),
+        "policy_accuracy": _masked_mean(policy_scores < 0, policy.mask),
+        "nonfinite": jnp.sum(~jnp.isfinite(expert_scores)) + jnp.sum(~jnp.isfinite(policy_scores)),
+    }
+
+
 def _alphas(fusion: str, expert_scores, policy_scores, expert: SequenceBatch, policy: SequenceBatch):
     window = expert_scores.shape[0]
     if fusion == "none":
@@ -124,13 +134,7 @@ def make_gail(classifier: Classifier, window: int, learning_rate, num_steps: int
             loss = jnp.mean(jax.nn.softplus(-f_e)) + jnp.mean(jax.nn.softplus(f_p))
         else:
             loss = _masked_mean(jax.nn.softplus(-h_e), expert.mask) + _masked_mean(jax.nn.softplus(h_p), policy.mask)
-        metrics = {
-            "loss": loss,
-            "expert_accuracy": _masked_mean(h_e > 0, expert.mask),
-            "policy_accuracy": _masked_mean(h_p < 0, policy.mask),
-            "nonfinite": jnp.sum(~jnp.isfinite(h_e)) + jnp.sum(~jnp.isfinite(h_p)),
-        }
-        return loss, metrics
+        return loss, _metrics(loss, h_e, h_p, expert, policy)
 
     def reward_fn(scores):
         return jax.nn.softplus(scores) if reward_form == "positive" else -jax.nn.softplus(-scores)
@@ -160,13 +164,7 @@ def make_irl(classifier: Classifier, window: int, learning_rate, num_steps: int 
             gap = jnp.mean(adaboost.fuse(r_p, alphas, policy.mask)) - jnp.mean(adaboost.fuse(r_e, alphas, expert.mask))
         else:
             gap = _masked_mean(r_p, policy.mask) - _masked_mean(r_e, expert.mask)
-        metrics = {
-            "loss": gap,
-            "expert_accuracy": _masked_mean(r_e > 0, expert.mask),
-            "policy_accuracy": _masked_mean(r_p < 0, policy.mask),
-            "nonfinite": jnp.sum(~jnp.isfinite(r_e)) + jnp.sum(~jnp.isfinite(r_p)),
-        }
-        return gap, metrics
+        return gap, _metrics(gap, r_e, r_p, expert, policy)
 
     def reward_fn(scores):
         return r_max * jnp.tanh(scores) + shift
