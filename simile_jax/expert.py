@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from simile_jax import data, rollout
@@ -63,8 +62,7 @@ def random_score(env, key, num_episodes: int = 100) -> tuple[float, float]:
             return state, (state.done, state.last_return)
 
         _, (done, last_return) = jax.lax.scan(body, state, jax.random.split(key_steps, env.episode_length))
-        first = jnp.argmax(done, axis=0)
-        return jnp.take_along_axis(last_return, first[None], axis=0)[0]
+        return rollout.first_episode_returns(done, last_return)
 
     returns = np.asarray(jax.jit(run)(key))
     return float(returns.mean()), float(returns.std())

@@ -124,6 +124,12 @@ def mean_completed_return(traj: Trajectory) -> tuple[jax.Array, jax.Array]:
     return jnp.where(count > 0, mean, jnp.nan), count
 
 
+def first_episode_returns(done: jax.Array, completed_return: jax.Array) -> jax.Array:
+    """Return `[B]` of each env's first completed episode, from `done` and per-step completed returns `[T, B]`."""
+    first_done = jnp.argmax(done, axis=0)  # [B]: index of the first episode end
+    return jnp.take_along_axis(completed_return, first_done[None], axis=0)[0]
+
+
 def evaluate(env, policy: Policy, policy_params, obs_stats, key: jax.Array, num_episodes: int,
              deterministic: bool = False) -> jax.Array:
     """True returns `[num_episodes]` of one whole episode in each of `num_episodes` fresh envs.
@@ -134,5 +140,4 @@ def evaluate(env, policy: Policy, policy_params, obs_stats, key: jax.Array, num_
     key_reset, key_run = jax.random.split(key)
     state = init_rollout_state(env, policy, key_reset, num_episodes)
     _, traj = rollout(env, policy, policy_params, obs_stats, state, key_run, env.episode_length, deterministic)
-    first_done = jnp.argmax(traj.done, axis=0)  # [B]: index of the first episode end
-    return jnp.take_along_axis(traj.completed_return, first_done[None], axis=0)[0]
+    return first_episode_returns(traj.done, traj.completed_return)
