@@ -244,7 +244,7 @@ def make_trainer(config: TrainConfig, env, demos=None) -> Trainer:
         policy_params, info = trpo.trpo_step(surrogate, mean_kl, state.policy_params, trpo_config)
         value_params, value_opt_state, value_loss = trpo.value_regression(
             value_net.apply, value_opt, state.value_params, state.value_opt_state,
-            obs_n.reshape(T * B, -1), targets.reshape(T * B), key_value, cfg.value_epochs, cfg.value_minibatches)
+            obs_n, targets, key_value, cfg.value_epochs, cfg.value_minibatches)
         true_return, episodes = rollout.mean_completed_return(traj)
         metrics.update({
             "true_return": true_return,
