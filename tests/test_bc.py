@@ -7,6 +7,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from cartpole_helpers import cartpole_metadata, controller_action, time_major_demos
 
 from simile_jax import bc, data, envs, normalizer
 
@@ -21,7 +22,7 @@ def controller_demos(env, key, k=K, flip=False):
         state = jax.vmap(env.reset)(jax.random.split(key_reset, k))
 
         def body(state, _):
-            action = (state.obs[:, 2] + 0.5 * state.obs[:, 3] > 0).astype(jnp.int32)
+            action = controller_action(state.obs)
             nxt = jax.vmap(env.step)(state, action)
             return nxt, (state.obs, action, nxt.done)
 
@@ -31,19 +32,7 @@ def controller_demos(env, key, k=K, flip=False):
     assert not done[:-1].any() and done[-1].all()
     if flip:
         act = 1 - act
-    meta = data.make_metadata(
-        task="cartpole",
-        episode_length=env.episode_length,
-        observation_size=4,
-        action_size=2,
-        discrete=True,
-        expert_score_mean=200.0,
-        expert_score_std=0.0,
-        seed=0,
-    )
-    return data.demos_from_arrays(
-        [obs[:, i] for i in range(k)], [act[:, i] for i in range(k)], [np.ones(env.episode_length)] * k, meta
-    )
+    return time_major_demos(obs, act, env.episode_length)
 
 
 class Fitted:
@@ -151,17 +140,8 @@ def test_to_sequences_layout():
     # two trajectories of lengths 3 and 2, padded to 4
     obs = [np.arange(12, dtype=np.float32).reshape(3, 4), np.ones((2, 4), np.float32)]
     acts = [np.array([1, 0, 1]), np.array([0, 1])]
-    meta = data.make_metadata(
-        task="cartpole",
-        episode_length=200,
-        observation_size=4,
-        action_size=2,
-        discrete=True,
-        expert_score_mean=0.0,
-        expert_score_std=0.0,
-        seed=0,
-    )
-    demos = data.demos_from_arrays(obs, acts, [np.ones(3), np.ones(2)], meta, max_length=4)
+    demos = data.demos_from_arrays(obs, acts, [np.ones(3), np.ones(2)], cartpole_metadata(expert_score=0.0),
+                                   max_length=4)
     stats = normalizer.RunningStats(jnp.ones(()), jnp.full((4,), 1.0), jnp.full((4,), 4.0))
     seq = bc.to_sequences(demos, stats)
     assert seq.obs.shape == (4, 2, 4)  # time-major

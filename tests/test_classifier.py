@@ -9,6 +9,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from cartpole_helpers import controller_action, time_major_demos
 
 from simile_jax import adaboost, classifier, data, envs, networks, normalizer
 
@@ -20,7 +21,7 @@ K_EXPERT = 40
 
 def controller(obs, key):
     del key
-    return (obs[:, 2] + 0.5 * obs[:, 3] > 0).astype(jnp.int32)
+    return controller_action(obs)
 
 
 def uniform_random(obs, key):
@@ -47,22 +48,7 @@ class World:
         self.run = jax.jit(run, static_argnums=(1, 2, 3))
         obs, act, done = jax.device_get(self.run(jax.random.key(0), K_EXPERT, 200, controller))
         assert not done[:-1].any() and done[-1].all(), "the controller should last the 200 steps"
-        meta = data.make_metadata(
-            task="cartpole",
-            episode_length=200,
-            observation_size=4,
-            action_size=2,
-            discrete=True,
-            expert_score_mean=200.0,
-            expert_score_std=0.0,
-            seed=0,
-        )
-        demos = data.demos_from_arrays(
-            [obs[:, k] for k in range(K_EXPERT)],
-            [act[:, k] for k in range(K_EXPERT)],
-            [np.ones(200)] * K_EXPERT,
-            meta,
-        )
+        demos = time_major_demos(obs, act)
         self.train_demos, self.test_demos = data.train_test_split(demos)
         self.stats = normalizer.update_stats(
             normalizer.init_stats(4), jnp.asarray(self.train_demos.obs), jnp.asarray(self.train_demos.mask)
