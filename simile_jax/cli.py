@@ -165,7 +165,7 @@ def evaluate_in_gymnasium(policy, params, obs_stats, env_id: str, episodes: int,
     for episode in range(episodes):
         obs, _ = genv.reset(seed=seed + episode)
         carry = policy.initial_carry(1)
-        prev = jnp.zeros((1,), jnp.int32) if discrete else jnp.zeros((1, params["head"]["bias"].shape[0]))
+        prev = jnp.zeros((1,), jnp.int32) if discrete else jnp.zeros((1,) + genv.action_space.shape, jnp.float32)
         reset = jnp.ones((1,))
         total, finished = 0.0, False
         while not finished:
