@@ -91,7 +91,7 @@ def lstm_torso(input_size: int, hidden_size: int = 100) -> Torso:
         bias = jnp.zeros((4 * h,), jnp.float32).at[h : 2 * h].set(1.0)  # forget gate
         return {
             "w_x": nn.initializers.lecun_normal()(key_x, (input_size, 4 * h), jnp.float32),
-            "w_h": nn.initializers.orthogonal()(key_h, (h, 4 * h), jnp.float32),
+            "w_h": orthogonal(key_h, (h, 4 * h)),
             "bias": bias,
         }
 
@@ -139,9 +139,32 @@ def encode_action(action: jax.Array, action_size: int, discrete: bool) -> jax.Ar
     return jnp.clip(action, -1.0, 1.0).astype(jnp.float32)
 
 
+def orthogonal(key: jax.Array, shape: tuple[int, int], scale: float = 1.0) -> jax.Array:
+    """A random `[rows, cols]` matrix with orthonormal columns (or rows, if rows < cols), times `scale`.
+
+    The same matrix as `jax.nn.initializers.orthogonal(scale)(key, shape)`, up to rounding, but
+    built by Gram-Schmidt (applied twice, for float32 accuracy) in plain jnp rather than by
+    LAPACK's QR. Under `vmap` over seeds on the CPU, jaxlib 0.10's batched QR kernel fans its
+    batch out into the thread pool it already runs on and, with 2 cores, can deadlock with every
+    worker waiting (seen: tests/test_docs.py hung in CI). This keeps `init` free of custom calls.
+    """
+    rows, cols = shape
+    tall = (rows, cols) if rows >= cols else (cols, rows)
+    a = jax.random.normal(key, tall, jnp.float32)
+
+    def add_column(j, q):
+        v = a[:, j]
+        for _ in range(2):  # unfilled columns of q are zero, so they project out nothing
+            v = v - q @ (q.T @ v)
+        return q.at[:, j].set(v / jnp.linalg.norm(v))
+
+    q = jax.lax.fori_loop(0, tall[1], add_column, jnp.zeros(tall, jnp.float32))
+    return scale * (q if rows >= cols else q.T)
+
+
 def _dense_init(key, fan_in, fan_out, scale):
     return {
-        "kernel": nn.initializers.orthogonal(scale)(key, (fan_in, fan_out), jnp.float32),
+        "kernel": orthogonal(key, (fan_in, fan_out), scale),
         "bias": jnp.zeros((fan_out,), jnp.float32),
     }
 

@@ -5,6 +5,7 @@ perturbed after `init` (the action head is initialised at scale 0.01, which woul
 comparison pass trivially), so that outputs differ clearly between histories.
 """
 
+import flax.linen as nn
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -381,3 +382,14 @@ def test_encode_action():
         networks.encode_action(jnp.array([0, 2, 1]), 3, True), [[1, 0, 0], [0, 0, 1], [0, 1, 0]]
     )
     np.testing.assert_array_equal(networks.encode_action(jnp.array([[-3.0, 0.5]]), 2, False), [[-1.0, 0.5]])
+
+
+@pytest.mark.parametrize("shape, scale", [((100, 100), 1.0), ((100, 400), 1.0), ((100, 2), 0.01), ((7, 3), 2.0)])
+def test_orthogonal_matches_flax_initializer(shape, scale):
+    key = jax.random.key(5)
+    ours = networks.orthogonal(key, shape, scale)
+    reference = nn.initializers.orthogonal(scale)(key, shape, jnp.float32)
+    np.testing.assert_allclose(ours, reference, atol=1e-5 * scale)
+    small = min(shape)
+    gram = ours.T @ ours if shape[0] >= shape[1] else ours @ ours.T
+    np.testing.assert_allclose(gram, scale**2 * np.eye(small), atol=1e-5 * scale**2)

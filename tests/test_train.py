@@ -57,6 +57,15 @@ def test_iteration_compiles_once_without_host_callbacks(env, demos):
     assert np.isfinite(float(metrics["trpo/kl"]))
 
 
+@pytest.mark.parametrize("switches", [SIMILE, dict(method="irl")], ids=["gail+simile", "irl"])
+def test_vmapped_program_holds_no_custom_calls(env, demos, switches):
+    """No LAPACK or other custom call in `vmap(train)`: jaxlib 0.10's batched CPU QR (once used by
+    orthogonal init) can deadlock the 2-core thread pool, as it did in CI."""
+    train_fn = train.make_train(small_config(**switches), env, demos)
+    text = jax.jit(jax.vmap(train_fn)).lower(jax.random.split(jax.random.key(0), 2)).as_text()
+    assert "custom_call" not in text
+
+
 # IRL+SIMILE is left out: there one seed of four drifted 1e-3 relative from its separate run after
 # 3 iterations (AdaBoost's sign decisions and the line search amplify float rounding).
 @pytest.mark.parametrize("switches", [SIMILE, dict(method="rl")], ids=["gail+simile", "rl"])
