@@ -1,0 +1,101 @@
+"""Sweep one traced hyperparameter of a method on a task: every (value, seed) pair in one program.
+
+    python experiments/sweep.py --task acrobot --method gail+simile --param classifier_lr \
+        --values 1e-3 3e-4 1e-4 --seeds 3 --out experiments/results/acrobot_sweep_classifier_lr
+
+The float fields of `TrainConfig` (learning rates, KL bound, damping, discount, GAE lambda,
+entropy and reward coefficients) are array leaves, so `vmap` runs all values x seeds as one XLA
+program, in chunks of one evaluation block with a log line between chunks. Everything else is the
+task's default (`methods.TASK_DEFAULTS`), as in `simile-jax compare`. Writes `sweep.json`: per
+value, the final true return and normalised score over seeds, the iterations to 90% and 95%
+of the expert, and the evaluation curve.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+from simile_jax import assets, data, envs, runner, train  # noqa: E402
+
+TRACED = ("gamma", "gae_lambda", "max_kl", "cg_damping", "entropy_coef", "value_lr", "classifier_lr",
+          "classifier_weight_decay", "r_max")
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--task", default="acrobot", choices=envs.CLASSIC_NAMES)
+    parser.add_argument("--method", default="gail+simile")
+    parser.add_argument("--param", required=True, choices=TRACED)
+    parser.add_argument("--values", nargs="+", type=float, required=True)
+    parser.add_argument("--seeds", type=int, default=3)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--num-iterations", type=int, default=None)
+    parser.add_argument("--out", type=Path, required=True)
+    parser.add_argument("--overwrite", action="store_true")
+    args = parser.parse_args(argv)
+
+    out = runner.prepare_output(args.out, args.overwrite)
+    env = envs.make(args.task)
+    demos = data.load_demos(assets.demos_path(args.task), task=env)
+    train_demos, _ = data.train_test_split(demos)
+    config = runner.config_for(args.task, args.method, env, demos, num_iterations=args.num_iterations)
+
+    def trainer_for(value):
+        return train.make_trainer(config.replace(**{args.param: value}), env, train_demos)
+
+    values = jnp.repeat(jnp.asarray(args.values, jnp.float32), args.seeds)  # [V*S]
+    keys = jnp.tile(jax.random.split(jax.random.key(args.seed), args.seeds), len(args.values))  # seed i: same key
+    init = jax.jit(jax.vmap(lambda k, v: trainer_for(v).init(k)))
+    run = jax.jit(jax.vmap(lambda s, v: trainer_for(v).run(s, 1)))
+    state = init(keys, values)
+    curves, iterations = [], []
+    start = time.time()
+    for c in range(config.num_iterations // config.eval_every):
+        state, metrics = run(state, values)
+        ev = jax.device_get(metrics["eval"])
+        curves.append(np.asarray(ev["eval/return_mean"])[:, -1])
+        iterations.append(int(np.asarray(ev["eval/iteration"])[0, -1]))
+        by_value = curves[-1].reshape(len(args.values), args.seeds).mean(axis=1)
+        print(f"  iter {iterations[-1]:4d}/{config.num_iterations}  mean eval return per value "
+              + "  ".join(f"{v:g}: {r:8.2f}" for v, r in zip(args.values, by_value)) +
+              f"  ({time.time() - start:6.1f} s)", flush=True)
+    curve = np.stack(curves, axis=1).reshape(len(args.values), args.seeds, -1)  # [V, S, E]
+    results = []
+    for v, runs in zip(args.values, curve):
+        final = runs[:, -1]
+        norm = np.asarray(train.normalized_score(final, config.expert_score, config.random_score))
+        conv = {}
+        for frac in (0.9, 0.95):
+            its = jax.vmap(lambda r, f=frac: train.iterations_to_fraction(
+                r, jnp.asarray(iterations), f, config.expert_score, config.random_score))(jnp.asarray(runs))
+            conv[f"iterations_to_{int(frac * 100)}"] = [int(i) for i in np.asarray(its)]
+        results.append({"value": v, "final_return": {"mean": float(final.mean()), "std": float(final.std()),
+                                                     "values": final.tolist()},
+                        "normalized_score": {"mean": float(norm.mean()), "std": float(norm.std()),
+                                             "values": norm.tolist()},
+                        "convergence": conv, "eval_iterations": iterations, "eval_return": runs.tolist()})
+    summary = {"task": args.task, "method": args.method, "param": args.param, "seeds": args.seeds,
+               "expert_score": config.expert_score, "random_score": config.random_score,
+               "std_is_over": "seeds (each seed's return is the mean of its eval_episodes episodes)",
+               "wall_seconds": time.time() - start, "results": results,
+               "config": {k: (v if isinstance(v, (str, int, float, bool)) else float(v)) for k, v in vars(config).items()},
+               "command": " ".join(["python3"] + sys.argv), "environment": runner.environment_info()}
+    (out / "sweep.json").write_text(json.dumps(summary, indent=2))
+    for r in results:
+        print(f"{args.param}={r['value']:g}: final {r['final_return']['mean']:.2f} +- {r['final_return']['std']:.2f}, "
+              f"normalised {r['normalized_score']['mean']:.3f}")
+
+
+if __name__ == "__main__":
+    main()
