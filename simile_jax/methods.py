@@ -46,6 +46,9 @@ TASK_DEFAULTS: dict[str, TaskDefaults] = {
     "humanoid": TaskDefaults(240, "positive", 4096, 50, 1500, 1500),
     "walker2d": TaskDefaults(25, "positive", 4096, 50, 500, 500),
 }
+# Partially observed variants (docs/tasks.md) imitate with their task's settings.
+TASK_DEFAULTS.update({f"{name}-po": TASK_DEFAULTS[name]
+                      for name in ("cartpole", "acrobot", "mountaincar", "hopper", "walker2d")})
 
 
 def method_switches(name: str) -> dict:

@@ -139,6 +139,38 @@ def test_physical_overrides_match_gymnasium(name, ours, theirs):
             _episode(name, env, step, gym_env, seed, 0.3, 10_000, 1e-5, 1e-7)
 
 
+def test_acrobot_second_link_mass_matches_gymnasium_and_changes_the_dynamics():
+    """The paper's shifted Acrobot (LINK_MASS_2 = 2): one step from 200 random states against gymnasium.
+
+    (Whole episodes of this chaotic system drift apart by rounding after ~200 steps; one step agrees
+    to 1e-12.)
+    """
+    rng = np.random.default_rng(0)
+    n = 200
+    physics = _random_physics("acrobot", rng, n)
+    actions = rng.integers(0, 3, n)
+
+    def step(env):  # the physics reached (the fresh episode's where the step terminated) and done
+        out = jax.jit(jax.vmap(lambda p, a: env.step(env.from_physics(p), a)))(physics, actions)
+        return np.asarray(out.core), np.asarray(out.done) > 0
+
+    with jax.enable_x64(True):
+        (default, _), (heavy, done) = step(envs.make("acrobot")), step(envs.make("acrobot", link_mass_2=2.0))
+        heavy_po, done_po = step(envs.make("acrobot-po", link_mass_2=2.0))
+    gym_env = _gym("acrobot", LINK_MASS_2=2.0).unwrapped
+    gym_env.reset(seed=0)
+    for i in range(n):
+        gym_env.state = physics[i].copy()
+        _, _, terminated, _, _ = gym_env.step(int(actions[i]))
+        assert done[i] == terminated, i
+        if not terminated:
+            np.testing.assert_allclose(heavy[i], np.asarray(gym_env.state), rtol=1e-12, atol=1e-12, err_msg=f"{i}")
+    changed = np.abs(default - heavy).max(axis=1)[~done] > 1e-3
+    assert changed.mean() > 0.95, changed.mean()
+    np.testing.assert_array_equal(heavy_po, heavy)
+    np.testing.assert_array_equal(done_po, done)
+
+
 def test_sutton_barto_reward_and_episode_length_override():
     with jax.enable_x64(True):
         env = envs.make("cartpole", sutton_barto_reward=True, episode_length=60)

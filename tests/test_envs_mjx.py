@@ -87,3 +87,59 @@ def test_mjx_overrides_pass_through_and_errors_list_valid_ones():
     assert "'torso_mass'" in msg and "ctrl_cost_weight" in msg and "episode_length" in msg
     with pytest.raises(ValueError, match="rejected"):
         envs.make("walker2d", backend="no-such-backend")
+
+
+@pytest.mark.parametrize("name, scale", [("hopper", 1.5), ("walker2d", 0.75)])
+def test_torso_mass_scale_scales_exactly_the_torso_mass(name, scale):
+    sys0 = envs.make(name).task.brax_env.sys
+    sys1 = envs.make(name, torso_mass_scale=scale).task.brax_env.sys
+    mj0, mj1 = sys0.mj_model, sys1.mj_model
+    torso = mj0.body("torso").id
+    assert mj1.body_mass[torso] == scale * mj0.body_mass[torso]  # float64, exactly
+    others = np.arange(mj0.nbody) != torso
+    np.testing.assert_array_equal(mj1.body_mass[others], mj0.body_mass[others])
+    np.testing.assert_array_equal(mj1.body_inertia, mj0.body_inertia)
+    # what MJX and Brax step with (float32): the new mass, and MuJoCo's constants derived from it
+    np.testing.assert_allclose(sys1.body_mass, mj1.body_mass, rtol=1e-7)
+    np.testing.assert_allclose(sys1.link.inertia.mass, mj1.body_mass[1:], rtol=1e-7)
+    np.testing.assert_allclose(sys1.body_subtreemass[0] - sys0.body_subtreemass[0],
+                               (scale - 1) * mj0.body_mass[torso], rtol=1e-5)
+    assert not np.allclose(sys1.dof_invweight0, sys0.dof_invweight0)
+    np.testing.assert_array_equal(sys1.dof_damping, sys0.dof_damping)  # the rest is kept
+    assert mj0.body_mass[torso] == envs.make(name).task.brax_env.sys.mj_model.body_mass[torso]  # no aliasing
+
+
+def test_torso_mass_scale_errors():
+    with pytest.raises(ValueError, match="finite number > 0"):
+        envs.make("hopper", torso_mass_scale=0.0)
+    with pytest.raises(ValueError) as err:
+        envs.make("walker2d-po", torso_mass=1.5)
+    assert "'torso_mass'" in str(err.value) and "torso_mass_scale" in str(err.value)
+
+
+def test_po_variants_keep_the_joint_positions():
+    """Brax's observation is [qpos[1:], clip(qvel)]: the -po variants keep its first nq - 1 entries."""
+    for name, (obs_size, _) in (("hopper", SIZES["hopper"]), ("walker2d", SIZES["walker2d"])):
+        env = envs.make(f"{name}-po")
+        sys = env.task.task.brax_env.sys
+        assert env.task.keep == tuple(range(sys.nq - 1)) and obs_size == sys.nq - 1 + sys.nv
+        assert (env.name, env.observation_size, envs.full_env(env).name) == (f"{name}-po", sys.nq - 1, name)
+    assert envs.make("hopper-po", exclude_current_positions_from_observation=False).observation_size == 6
+
+
+def test_hopper_po_jit_vmap_batch2_with_heavier_torso():
+    env = envs.make("hopper-po", episode_length=2, torso_mass_scale=1.5)
+    keep = list(env.task.keep)
+    reset = jax.jit(jax.vmap(env.reset), compiler_options=FAST_COMPILE)
+    vstep = jax.jit(jax.vmap(env.step), compiler_options=FAST_COMPILE)
+    state = reset(jax.random.split(jax.random.PRNGKey(0), 2))
+    actions = jax.random.uniform(jax.random.PRNGKey(1), (3, 2, env.action_size), minval=-1.0, maxval=1.0)
+    states = [state]
+    for a in actions:
+        states.append(vstep(states[-1], a))
+    for s in states:
+        assert s.obs.shape == (2, 5) and _finite(s)
+        np.testing.assert_array_equal(s.obs, np.asarray(s.core.obs)[:, keep])  # core.obs: Brax's full obs
+    s1 = states[1]
+    np.testing.assert_array_equal(s1.final_obs[s1.done == 0], np.asarray(s1.core.obs)[s1.done == 0][:, keep])
+    assert np.all(np.asarray(states[2].done) == 1.0)

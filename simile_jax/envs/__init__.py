@@ -5,6 +5,10 @@
     state = jax.vmap(env.reset)(keys)            # keys: [B] PRNG keys
     state = jax.jit(jax.vmap(env.step))(state, actions)
 
+Partially observed variants (`PO_NAMES`: ``cartpole-po``, ``acrobot-po``, ``mountaincar-po``,
+``hopper-po``, ``walker2d-po``) hide the velocities and keep the dynamics (`PO_KEEP`,
+`base.PartialObservation`); `full_env` gives the fully observed env with the same dynamics.
+
 Every env from `make` has a time limit, auto-reset and episode tracking (see `EnvState`). Classic
 tasks default to ``episode_length=200`` (the paper used Gym v0 limits), MJX tasks to 1000. Brax is
 imported only when an MJX task is made; gymnasium only when `to_gymnasium` is called.
@@ -15,20 +19,30 @@ from __future__ import annotations
 from typing import Any
 
 from simile_jax.envs import classic
-from simile_jax.envs.base import Env, EnvState, Task
+from simile_jax.envs.base import Env, EnvState, PartialObservation, Task
 
-__all__ = ["NAMES", "CLASSIC_NAMES", "MJX_NAMES", "make", "Env", "EnvState", "Task", "to_gymnasium"]
+__all__ = ["NAMES", "CLASSIC_NAMES", "MJX_NAMES", "PO_NAMES", "PO_KEEP", "make", "full_env", "override_names",
+           "Env", "EnvState", "PartialObservation", "Task", "to_gymnasium"]
 
 CLASSIC_NAMES = ("cartpole", "acrobot", "mountaincar")
 MJX_NAMES = ("ant", "halfcheetah", "hopper", "humanoid", "walker2d")
-NAMES = CLASSIC_NAMES + MJX_NAMES
+NAMES = CLASSIC_NAMES + MJX_NAMES  # the fully observed tasks
+
+# Partially observed variants ("<task>-po"): the observation without the velocities. For classic
+# control, the indices kept of the task's observation (`classic.py`): cartpole [x, theta] of
+# [x, x_dot, theta, theta_dot]; acrobot [cos th1, sin th1, cos th2, sin th2] of those and
+# [dth1, dth2]; mountaincar [position] of [position, velocity]. For hopper and walker2d, Brax's
+# observation [qpos[1:], qvel] keeps its qpos part (`mjx.position_indices`: 5 of 11, 8 of 17).
+PO_KEEP = {"cartpole": (0, 2), "acrobot": (0, 1, 2, 3), "mountaincar": (0,)}
+PO_NAMES = ("cartpole-po", "acrobot-po", "mountaincar-po", "hopper-po", "walker2d-po")
+PO_SUFFIX = "-po"
 
 DEFAULT_EPISODE_LENGTH = {**{n: 200 for n in CLASSIC_NAMES}, **{n: 1000 for n in MJX_NAMES}}
 
 
 def override_names(name: str) -> tuple[str, ...]:
-    """Every override `make` accepts for task ``name``."""
-    _check_name(name)
+    """Every override `make` accepts for task ``name`` (a ``*-po`` variant takes its task's)."""
+    name = _base_name(name)
     if name in CLASSIC_NAMES:
         return ("episode_length",) + classic.override_names(name)
     from simile_jax.envs import mjx
@@ -40,17 +54,19 @@ def make(name: str, **overrides: Any) -> Env:
     """Makes task ``name`` wrapped with time limit, auto-reset and episode tracking.
 
     Args:
-      name: one of `NAMES`.
+      name: one of `NAMES` or `PO_NAMES` (a ``*-po`` variant: its task's dynamics and overrides, the
+        observation restricted to the task's `PO_KEEP` entries; see `full_env`).
       **overrides: ``episode_length`` (int, steps; default 200 classic, 1000 MJX); classic tasks:
         physical constants (fields of `classic.CartPole`, `classic.Acrobot`, `classic.MountainCar`,
         e.g. ``masspole=0.2``, ``link_mass_2=2.0``); MJX tasks: any keyword Brax's env constructor
-        accepts (e.g. ``ctrl_cost_weight``, ``n_frames``; ``backend`` defaults to ``"mjx"``).
+        accepts (e.g. ``ctrl_cost_weight``, ``n_frames``; ``backend`` defaults to ``"mjx"``) and
+        our ``torso_mass_scale`` (float > 0: the torso body's mass times this, e.g. 1.5 or 0.75).
 
     Raises:
       ValueError: unknown name or override (the message lists the valid ones), or a value the
         task rejects.
     """
-    _check_name(name)
+    base = _base_name(name)
     valid = override_names(name)
     unknown = [k for k in overrides if k not in valid]
     if unknown:
@@ -59,14 +75,30 @@ def make(name: str, **overrides: Any) -> Env:
             f"{name!r}; valid overrides: {', '.join(valid)}"
         )
     overrides = dict(overrides)
-    episode_length = overrides.pop("episode_length", DEFAULT_EPISODE_LENGTH[name])
-    if name in CLASSIC_NAMES:
-        task = classic.CLASSIC_TASKS[name](**overrides)
+    episode_length = overrides.pop("episode_length", DEFAULT_EPISODE_LENGTH[base])
+    if base in CLASSIC_NAMES:
+        task = classic.CLASSIC_TASKS[base](**overrides)
+        keep = PO_KEEP[base] if name in PO_NAMES else None
     else:
         from simile_jax.envs import mjx
 
-        task = mjx.make_task(name, **overrides)
+        task = mjx.make_task(base, **overrides)
+        keep = mjx.position_indices(task) if name in PO_NAMES else None
+    if keep is not None:
+        task = PartialObservation(task, keep, name)
     return Env(task, episode_length)
+
+
+def full_env(env: Env) -> Env:
+    """The fully observed env under ``env``: for a ``*-po`` env, an `Env` over its task (same
+    dynamics, overrides and time limit; ``obs`` is the task's whole observation); else ``env``.
+
+    Use it to train or run a full-state expert of a partially observed task: both envs step the
+    same ``core`` the same way, and from the same keys and actions give the same episodes.
+    """
+    if isinstance(env.task, PartialObservation):
+        return Env(env.task.task, env.episode_length)
+    return env
 
 
 def to_gymnasium(env: Env, seed: int | None = None):
@@ -76,6 +108,8 @@ def to_gymnasium(env: Env, seed: int | None = None):
     return _to_gymnasium(env, seed=seed)
 
 
-def _check_name(name: str) -> None:
-    if name not in NAMES:
-        raise ValueError(f"unknown env {name!r}; valid names: {', '.join(NAMES)}")
+def _base_name(name: str) -> str:
+    """The fully observed task of ``name`` (``"cartpole-po" -> "cartpole"``); ValueError listing valid names."""
+    if name not in NAMES + PO_NAMES:
+        raise ValueError(f"unknown env {name!r}; valid names: {', '.join(NAMES + PO_NAMES)}")
+    return name.removesuffix(PO_SUFFIX)

@@ -9,20 +9,25 @@ for one unbatched environment. `Env` wraps a task once, for every task alike, wi
   key split from ``state.key``; ``final_obs`` keeps the observation the step reached),
 - episode tracking (running return and length, and those of the last completed episode).
 
+`PartialObservation` wraps a task so that only some entries of its observation are seen (the
+``*-po`` tasks of `simile_jax.envs.make`); the dynamics and ``core`` stay the task's own.
+
 Everything is pure and unbatched: callers ``jax.vmap`` over environments and ``jax.jit`` /
 ``lax.scan`` as they like.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import operator
 from typing import Any, Protocol, runtime_checkable
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from flax import struct
 
-__all__ = ["EnvState", "Task", "Env", "float_dtype", "match_dtypes"]
+__all__ = ["EnvState", "Task", "PartialObservation", "Env", "float_dtype", "match_dtypes"]
 
 
 @struct.dataclass
@@ -84,6 +89,59 @@ class Task(Protocol):
     def step(self, core: Any, action: jax.Array) -> tuple[Any, jax.Array, jax.Array, jax.Array]: ...
 
 
+@dataclasses.dataclass(frozen=True)
+class PartialObservation:
+    """A `Task` seen through an index list: the observation is ``task_obs[keep]``, nothing else changes.
+
+    ``core``, rewards and terminations are those of ``task``, so the full state stays in
+    ``EnvState.core`` and an `Env` over ``task`` itself (`simile_jax.envs.full_env`) has the same
+    dynamics step for step.
+
+    Attributes:
+      task: the fully observed task.
+      keep: indices into ``task``'s observation, in the order they are observed;
+        ``observation_size == len(keep)``.
+      name: the variant's name, e.g. ``"cartpole-po"``.
+    """
+
+    task: Any
+    keep: tuple[int, ...]
+    name: str
+
+    def __post_init__(self):
+        object.__setattr__(self, "keep", tuple(operator.index(i) for i in self.keep))
+
+    @property
+    def discrete(self) -> bool:
+        return bool(self.task.discrete)
+
+    @property
+    def observation_size(self) -> int:
+        return len(self.keep)
+
+    @property
+    def action_size(self) -> int:
+        return int(self.task.action_size)
+
+    def observe(self, obs: Any) -> Any:
+        """``[..., task observation_size] -> [..., len(keep)]``: the kept entries (jax or numpy arrays)."""
+        return obs[..., np.asarray(self.keep, dtype=np.int32)]
+
+    def reset(self, key: jax.Array) -> tuple[Any, jax.Array]:
+        core, obs = self.task.reset(key)
+        return core, self.observe(obs)
+
+    def step(self, core: Any, action: jax.Array) -> tuple[Any, jax.Array, jax.Array, jax.Array]:
+        core, obs, reward, terminated = self.task.step(core, action)
+        return core, self.observe(obs), reward, terminated
+
+    def from_physics(self, physics: jax.Array) -> tuple[Any, jax.Array]:
+        if not hasattr(self.task, "from_physics"):
+            raise NotImplementedError(f"task {self.name!r} does not support from_physics")
+        core, obs = self.task.from_physics(physics)
+        return core, self.observe(obs)
+
+
 def float_dtype() -> jnp.dtype:
     """The default float dtype at trace time: float32, or float64 when jax x64 is enabled."""
     return jnp.result_type(float)
@@ -114,7 +172,7 @@ class Env:
     """A task wrapped with time limit, auto-reset and episode tracking (the object `envs.make` returns).
 
     Attributes:
-      name: task name, one of `simile_jax.envs.NAMES`.
+      name: task name, one of `simile_jax.envs.NAMES` or `simile_jax.envs.PO_NAMES`.
       observation_size: length of ``obs``.
       action_size: number of actions (discrete tasks) or length of the action vector (continuous).
       discrete: whether actions are int32 scalars in ``[0, action_size)``.

@@ -5,6 +5,11 @@ adapts it to the `simile_jax.envs.base.Task` protocol (core = Brax ``State``) an
 our own `simile_jax.envs.base.Env` (time limit, auto-reset, episode tracking; Brax's training
 wrappers are not used). Brax is imported only when an MJX task is made.
 
+Shifted dynamics: ``torso_mass_scale`` (`SYSTEM_OVERRIDES`) scales the mass of the ``torso`` body
+after Brax built its ``System`` (MuJoCo's mass-derived constants recomputed; inertia unchanged).
+`position_indices` gives the joint-position part of hopper's and walker2d's observation (the
+``*-po`` variants).
+
 Rewards, terminations and observations are Brax's (``terminate_when_unhealthy`` etc. as in each
 Brax class; they differ from Gym's MuJoCo v4/v5 tasks). Actions are float32 ``[action_size]`` in
 [-1, 1] (Brax's actuator ranges).
@@ -12,15 +17,19 @@ Brax class; they differ from Gym's MuJoCo v4/v5 tasks). Actions are float32 ``[a
 
 from __future__ import annotations
 
+import copy
 import functools
 import inspect
+import math
 import warnings
 from typing import Any
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
-__all__ = ["MJXTask", "BRAX_NAMES", "make_task", "override_names"]
+__all__ = ["MJXTask", "BRAX_NAMES", "SYSTEM_OVERRIDES", "make_task", "override_names", "position_indices",
+           "scale_body_mass"]
 
 # our name -> Brax registry name (brax.envs._envs)
 BRAX_NAMES = {
@@ -31,10 +40,51 @@ BRAX_NAMES = {
     "walker2d": "walker2d",
 }
 
-# Overrides of our own that change the Brax ``System`` after construction (e.g. a later
-# ``torso_mass_scale=1.5`` for shifted-dynamics experiments). Each entry maps an override name to
-# ``fn(sys, value) -> sys``; `_apply_system_overrides` applies them. None yet.
-SYSTEM_OVERRIDES: dict[str, Any] = {}
+
+def scale_body_mass(sys, body: str, scale: float):
+    """Brax ``System`` ``sys`` with the mass of body ``body`` (a MuJoCo body name) times ``scale``.
+
+    The mass is scaled in a copy of ``sys.mj_model`` (float64), MuJoCo's ``mj_setConst`` recomputes
+    what depends on it (subtree masses, ``invweight0``, ``dof_M0``, ``actuator_acc0``, ...), and
+    every MJX field of ``sys`` that changed is replaced, as are Brax's own copies
+    (``link.inertia.mass``, ``link.invweight``, ``dof.invweight``) and ``sys.mj_model``. The body's
+    inertia tensor and every other field are kept (including any Brax set after loading the model).
+
+    Raises:
+      ValueError: ``scale`` is not a finite number > 0, or the model has no body ``body``.
+    """
+    import mujoco
+    from mujoco import mjx
+
+    if isinstance(scale, bool) or not isinstance(scale, int | float | np.floating | np.integer) \
+            or not (math.isfinite(scale) and scale > 0):
+        raise ValueError(f"{body}_mass_scale must be a finite number > 0, got {scale!r}")
+    old = sys.mj_model
+    body_id = mujoco.mj_name2id(old, mujoco.mjtObj.mjOBJ_BODY, body)
+    if body_id < 0:
+        names = [old.body(i).name for i in range(old.nbody)]
+        raise ValueError(f"the model has no body {body!r}; bodies: {', '.join(names)}")
+    new = copy.deepcopy(old)
+    new.body_mass[body_id] *= float(scale)
+    mujoco.mj_setConst(new, mujoco.MjData(new))
+    before, after = mjx.put_model(old), mjx.put_model(new)
+    changed = {}
+    for name in before.__dataclass_fields__:
+        a, b = getattr(before, name), getattr(after, name)
+        if not all(np.array_equal(x, y) for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True)):
+            changed[name] = b
+    link = sys.link.replace(inertia=sys.link.inertia.replace(mass=jnp.asarray(new.body_mass[1:], jnp.float32)),
+                            invweight=jnp.asarray(new.body_invweight0[1:, 0], jnp.float32))
+    dof = sys.dof.replace(invweight=jnp.asarray(new.dof_invweight0, jnp.float32))
+    return sys.replace(**changed, link=link, dof=dof, mj_model=new)
+
+
+# Overrides of our own that change the Brax ``System`` after construction, for shifted-dynamics
+# experiments. Each maps an override name to ``fn(sys, value) -> sys``; `_apply_system_overrides`
+# applies them.
+SYSTEM_OVERRIDES: dict[str, Any] = {
+    "torso_mass_scale": lambda sys, scale: scale_body_mass(sys, "torso", scale),
+}
 
 
 def _brax_env_class(name: str):
@@ -69,6 +119,20 @@ def _apply_system_overrides(brax_env, overrides: dict[str, Any]):
     if overrides:
         brax_env.sys = sys
     return brax_env
+
+
+def position_indices(task: MJXTask) -> tuple[int, ...]:
+    """Indices of the joint positions in hopper's or walker2d's observation (the ``*-po`` variants).
+
+    Brax's ``_get_obs`` for both is ``concatenate([qpos, clip(qvel, -10, 10)])`` with ``qpos[1]`` set
+    to the torso height and ``qpos[0]`` (the x position) dropped when
+    ``exclude_current_positions_from_observation`` (the default): the first ``nq - 1`` entries
+    (hopper 5 of 11, walker2d 8 of 17), or ``nq`` with that flag off.
+    """
+    if task.name not in ("hopper", "walker2d"):
+        raise ValueError(f"no partially observed variant of {task.name!r}")
+    env = task.brax_env
+    return tuple(range(int(env.sys.nq) - int(bool(env._exclude_current_positions_from_observation))))
 
 
 class MJXTask:

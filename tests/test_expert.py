@@ -1,0 +1,62 @@
+"""Demonstrations of partially observed tasks from a full-state expert (expert.sample_demos)."""
+
+import jax
+import numpy as np
+import pytest
+
+from simile_jax import assets, data, envs, expert, policy_io
+
+
+@pytest.fixture(scope="module")
+def cartpole_expert():
+    policy, params, stats, meta = policy_io.load_policy(assets.expert_path("cartpole"), task="cartpole")
+    return policy, params, stats
+
+
+def test_po_demos_record_the_kept_columns_of_the_full_state_rollout(cartpole_expert, tmp_path):
+    policy, params, stats = cartpole_expert
+    po_env, full = envs.make("cartpole-po", episode_length=60), envs.make("cartpole", episode_length=60)
+    key, k = jax.random.key(3), 5
+    po = expert.sample_demos(po_env, policy, params, stats, key, k, seed=3, full_state_expert=True)
+    ref = expert.sample_demos(full, policy, params, stats, key, k, seed=3)
+
+    assert po.obs.shape == (k, 60, 2) and ref.obs.shape == (k, 60, 4)
+    np.testing.assert_array_equal(po.obs, ref.obs[..., [0, 2]])  # x and theta; padding stays zero
+    for field in ("actions", "lengths", "returns", "mask"):
+        np.testing.assert_array_equal(getattr(po, field), getattr(ref, field), err_msg=field)
+    meta = po.metadata
+    assert (meta["task"], meta["observation_size"], meta["expert_task"], meta["observation_index"]) == (
+        "cartpole-po", 2, "cartpole", [0, 2])
+    assert meta["random_score_mean"] == ref.metadata["random_score_mean"]  # same dynamics, same keys
+
+    # what cartpole-po itself shows, replayed from the rollout's reset keys with the recorded actions
+    key_reset, _ = jax.random.split(key)
+    state = jax.vmap(po_env.reset)(jax.random.split(key_reset, k))
+    step = jax.jit(jax.vmap(po_env.step))
+    lengths = np.asarray(po.lengths)
+    for t in range(int(lengths.max())):
+        live = t < lengths
+        np.testing.assert_array_equal(np.asarray(state.obs)[live], po.obs[live, t], err_msg=f"step {t}")
+        state = step(state, po.actions[:, t])
+
+    path = data.save_demos(tmp_path / "cartpole-po.npz", po)
+    assert data.load_demos(path, task=po_env).obs.shape == (k, 60, 2)
+    with pytest.raises(data.DemoFormatError, match="observation_size"):
+        data.load_demos(path, task=full)
+
+
+def test_full_state_expert_on_po_env_needs_the_switch(cartpole_expert):
+    policy, params, stats = cartpole_expert
+    with pytest.raises(ValueError, match="full_state_expert=True"):
+        expert.sample_demos(envs.make("cartpole-po"), policy, params, stats, jax.random.key(0), 2, seed=0)
+
+
+def test_cli_demos_of_a_po_task_from_the_full_state_expert(tmp_path, capsys):
+    from simile_jax import assets, cli
+
+    out = tmp_path / "cartpole-po.npz"
+    argv = ["demos", "--env", "cartpole-po", "--expert", str(assets.expert_path("cartpole")), "--trajectories", "3",
+            "--out", str(out)]
+    assert cli.main(argv) == 0, capsys.readouterr().err
+    demos = data.load_demos(out, task=envs.make("cartpole-po"))
+    assert demos.obs.shape[-1] == 2 and demos.metadata["expert_task"] == "cartpole"
