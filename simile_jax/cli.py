@@ -6,8 +6,13 @@
     simile-jax demos     --env NAME --expert DIR --trajectories K --out FILE.npz
     simile-jax train     --env NAME --method gail|irl|bc [--simile] --seeds N --demos FILE --out DIR
 
-A mistake of the user's (unknown task, bad file, existing output folder, bad option) prints one
-line on stderr and exits with status 2; nothing is deleted.
+A mistake of the user's (unknown task, bad file, existing output folder, bad option, nothing to
+resume) prints one line on stderr and exits with status 2; nothing is deleted. A run whose state
+turns NaN or infinite stops with one line and status 1, its last good checkpoint kept.
+
+`train` and `expert` save the whole training state under OUT/checkpoints/ after every chunk
+(`--checkpoint-every N` chunks, 0: never; the last two kept); `--resume` continues a killed run in
+its output folder from the latest intact checkpoint, bitwise as if it had not stopped.
 """
 
 from __future__ import annotations
@@ -19,6 +24,7 @@ import time
 from pathlib import Path
 
 EXIT_USAGE = 2
+EXIT_FAILED = 1
 
 
 class UsageError(Exception):
@@ -30,6 +36,13 @@ class _Parser(argparse.ArgumentParser):
 
     def error(self, message):
         raise UsageError(f"{self.prog}: error: {message}")
+
+
+def _non_negative_int(text):
+    value = int(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {value}")
+    return value
 
 
 def _positive_int(text):
@@ -62,6 +75,7 @@ def _build_parser() -> argparse.ArgumentParser:
     p.add_argument("--policy", choices=["mlp", "lstm"], default="mlp")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--eval-episodes", type=_positive_int, default=100)
+    _checkpoint_options(p)
 
     p = sub.add_parser("eval", help="true return of a saved policy")
     p.add_argument("--policy", required=True)
@@ -91,8 +105,51 @@ def _build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True)
     p.add_argument("--iterations", type=_positive_int, default=None)
     p.add_argument("--num-envs", type=_positive_int, default=None)
+    p.add_argument("--rollout-length", type=_positive_int, default=None, help="steps per env per iteration")
+    p.add_argument("--hidden-size", type=_positive_int, default=None, help="units per hidden layer")
+    p.add_argument("--eval-every", type=_positive_int, default=None, help="iterations between evaluations")
+    p.add_argument("--eval-episodes", type=_positive_int, default=None, help="episodes per evaluation")
     p.add_argument("--overwrite", action="store_true")
+    _checkpoint_options(p)
+
+    p = sub.add_parser("reproduce", help="run the grid of Table 1 (tasks x methods x seeds) into one results folder")
+    p.add_argument("--out", default="results", help="results folder; run again to resume where it stopped")
+    p.add_argument("--tasks", nargs="+", default=None, help="subset of the grid's tasks")
+    p.add_argument("--methods", nargs="+", default=None, help="subset of the grid's methods")
+    p.add_argument("--seeds", type=_positive_int, default=None, help="seeds per run (the grid's by default)")
+    section = p.add_mutually_exclusive_group()
+    section.add_argument("--quick", dest="section", action="store_const", const="quick",
+                         help="classic control only, small: minutes on a CPU")
+    section.add_argument("--ablation", dest="section", action="store_const", const="ablation",
+                         help="SIMILE's parts one at a time")
+    p.set_defaults(section="full")
+    p.add_argument("--grid", default=None, help="grid file (default experiments/table1.toml)")
+    p.add_argument("--demos-dir", default=None, help="folder of TASK.npz demonstrations (default: the shipped ones)")
+    p.add_argument("--seed", type=int, default=0)
+
+    p = sub.add_parser("report", help="markdown report with figures of a `reproduce` results folder")
+    p.add_argument("results", help="results folder of `simile-jax reproduce`")
+    p.add_argument("--out", default=None, help="markdown file (default RESULTS/REPORT.md)")
     return parser
+
+
+def _checkpoint_options(p) -> None:
+    p.add_argument("--checkpoint-every", type=_non_negative_int, default=1,
+                   help="save a checkpoint under OUT/checkpoints every N chunks (0: never)")
+    p.add_argument("--resume", action="store_true", help="continue the run in OUT from its latest checkpoint")
+
+
+def _checkpoint_dir(args, out: Path, what: str):
+    """OUT/checkpoints, or None with --checkpoint-every 0; UsageError if --resume finds nothing to resume."""
+    from simile_jax import checkpoint
+
+    directory = out / "checkpoints" if args.checkpoint_every else None
+    if args.resume:
+        if directory is None:
+            raise UsageError("--resume reads checkpoints; it cannot go with --checkpoint-every 0")
+        if not checkpoint.steps_in(directory):
+            raise UsageError(f"--resume: {directory} holds no checkpoint of {what} to resume from")
+    return directory
 
 
 def _load_demos(path, env):
@@ -123,10 +180,12 @@ def cmd_expert(args) -> None:
     config = train.TrainConfig(method="rl", policy=args.policy, num_envs=args.num_envs or defaults.num_envs,
                                rollout_length=defaults.rollout_length, num_iterations=iterations,
                                eval_every=eval_every)
+    directory = _checkpoint_dir(args, out, "an expert")
     print(f"expert: TRPO on the true reward of {args.env}, {iterations} iterations of "
           f"{config.num_envs} x {config.rollout_length} steps")
     t0 = time.time()
-    state, _ = runner.run_training(config, train_env, None, seeds=1, seed=args.seed)
+    state, _ = runner.run_training(config, train_env, None, seeds=1, seed=args.seed, checkpoint_dir=directory,
+                                   checkpoint_every=args.checkpoint_every or 1, resume=args.resume)
     state = jax.tree.map(lambda x: x[0], state)
     policy = networks.make_policy(args.policy, eval_env.observation_size, eval_env.action_size, eval_env.discrete,
                                   config.hidden_size)
@@ -214,9 +273,10 @@ def cmd_demos(args) -> None:
     if out.exists() and not args.overwrite:
         raise UsageError(f"{out} exists; pass --overwrite to replace it or choose another --out")
     env = envs.make(args.env)
-    policy, params, stats, meta = policy_io.load_policy(args.expert, task=env.name)
+    full = envs.full_env(env)  # a partially observed task's expert acts on the full state
+    policy, params, stats, meta = policy_io.load_policy(args.expert, task=full.name)
     demos = expert.sample_demos(env, policy, params, stats, jax.random.key(args.seed), args.trajectories, args.seed,
-                                expert_dir=str(args.expert))
+                                expert_dir=str(args.expert), full_state_expert=full is not env)
     data.save_demos(out, demos, overwrite=args.overwrite)
     print(json.dumps({"out": str(out), "trajectories": args.trajectories,
                       "return_mean": demos.metadata["expert_score_mean"],
@@ -231,13 +291,22 @@ def cmd_train(args) -> None:
     method = _method_name(args.method, args.simile)
     if method not in methods.METHOD_NAMES:
         raise UsageError(f"unknown method {method!r}; expected one of {', '.join(methods.METHOD_NAMES)}")
-    out = runner.prepare_output(Path(args.out), args.overwrite)
+    out = Path(args.out)
     if method.startswith("bc"):
-        summary = runner.train_bc(args.env, env, demos, args.seeds, out, simile=method == "bc+simile",
-                                  seed=args.seed)
+        if args.resume:
+            raise UsageError("--resume: bc trains in one program and writes no checkpoints")
+        summary = runner.train_bc(args.env, env, demos, args.seeds, runner.prepare_output(out, args.overwrite),
+                                  simile=method == "bc+simile", seed=args.seed)
     else:
+        directory = _checkpoint_dir(args, out, "a training run")
+        if not args.resume:
+            runner.prepare_output(out, args.overwrite)
         summary = runner.train_imitation(args.env, method, env, demos, args.seeds, out, seed=args.seed,
-                                         num_iterations=args.iterations, num_envs=args.num_envs)
+                                         checkpoint_dir=directory, checkpoint_every=args.checkpoint_every or 1,
+                                         resume=args.resume, num_iterations=args.iterations,
+                                         num_envs=args.num_envs, rollout_length=args.rollout_length,
+                                         hidden_size=args.hidden_size, eval_every=args.eval_every,
+                                         eval_episodes=args.eval_episodes)
     print(json.dumps({k: summary[k] for k in ("task", "method", "seeds", "final_return")}))
 
 
@@ -267,6 +336,23 @@ def cmd_compare(args) -> None:
     print(report.table1_row(args.env, results))
 
 
+def cmd_reproduce(args) -> None:
+    from simile_jax import reproduce
+
+    grid = reproduce.load_grid(Path(args.grid) if args.grid else reproduce.DEFAULT_GRID, args.section)
+    grid = reproduce.select(grid, args.tasks, args.methods, args.seeds)
+    print(f"reproduce [{args.section}] into {args.out}: {', '.join(grid.tasks)} x {', '.join(grid.methods)}")
+    runs = reproduce.reproduce(grid, Path(args.out), Path(args.demos_dir) if args.demos_dir else None, args.seed)
+    print(f"{len(runs)} runs finished in {args.out} (index.json, results.csv); "
+          f"`simile-jax report {args.out}` writes the report")
+
+
+def cmd_report(args) -> None:
+    from simile_jax import report
+
+    print(f"wrote {report.write_report(Path(args.results), Path(args.out) if args.out else None)}")
+
+
 def main(argv=None) -> int:
     parser = _build_parser()
     try:
@@ -275,15 +361,18 @@ def main(argv=None) -> int:
         print(err, file=sys.stderr)
         return EXIT_USAGE
     handlers = {"compare": cmd_compare, "expert": cmd_expert, "eval": cmd_eval, "demos": cmd_demos,
-                "train": cmd_train}
-    from simile_jax import data, policy_io
+                "train": cmd_train, "reproduce": cmd_reproduce, "report": cmd_report}
+    from simile_jax import checkpoint, data, policy_io, runner
 
     try:
         handlers[args.command](args)
     except (UsageError, FileExistsError, FileNotFoundError, data.DemoFormatError, policy_io.PolicyFileError,
-            ValueError) as err:
+            checkpoint.CheckpointError, ValueError) as err:
         print(f"simile-jax {args.command}: error: {err}", file=sys.stderr)
         return EXIT_USAGE
+    except runner.NonFiniteError as err:
+        print(f"simile-jax {args.command}: error: {err}", file=sys.stderr)
+        return EXIT_FAILED
     return 0
 
 

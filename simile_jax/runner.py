@@ -8,6 +8,7 @@ evaluation JSON and a learning-curve PNG.
 from __future__ import annotations
 
 import csv
+import hashlib
 import json
 import platform
 import time
@@ -18,7 +19,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import simile_jax
-from simile_jax import bc, data, expert, methods, train
+from simile_jax import bc, checkpoint, data, expert, methods, train
 
 
 def environment_info() -> dict:
@@ -69,28 +70,122 @@ def config_for(task: str, method: str, env, demos, **overrides) -> train.TrainCo
     return train.TrainConfig(**fields)
 
 
+class NonFiniteError(RuntimeError):
+    """The training state turned NaN or infinite; the run stopped before saving it."""
+
+
+def run_info(config: train.TrainConfig, env, demos, seeds: int, seed: int, chunk_iterations: int) -> dict:
+    """What a checkpoint must match to be resumed: the config, env, demos (sha256), seeds and chunking."""
+    info = {k: (v if isinstance(v, (str, int, float, bool)) else float(v)) for k, v in vars(config).items()}
+    info.update(env=env.name, episode_length=env.episode_length, seeds=seeds, seed=seed,
+                chunk_iterations=chunk_iterations)
+    if demos is not None:
+        h = hashlib.sha256()
+        for a in (demos.obs, demos.actions, demos.lengths):
+            h.update(np.ascontiguousarray(a).tobytes())
+        info["demos_sha256"] = h.hexdigest()
+    return info
+
+
+def _check_finite(metrics: dict, first_iteration: int, checkpoint_dir, last_saved) -> None:
+    """Raises NonFiniteError if `guard/nonfinite_state` [S, I] of a chunk is > 0 anywhere."""
+    train_m = metrics["train"]
+    bad = np.asarray(train_m["guard/nonfinite_state"]) > 0
+    if not bad.any():
+        return
+    seeds = np.flatnonzero(bad.any(axis=1))
+    s, i = seeds[0], int(np.argmax(bad[seeds[0]]))
+    counts = ", ".join(f"{name.split('_', 1)[1]} {int(np.asarray(train_m[name])[s, i])}"
+                       for name in sorted(train_m) if name.startswith("guard/"))
+    where = (f"the last good checkpoint is iteration {last_saved} in {checkpoint_dir}" if last_saved is not None
+             else "no checkpoint was saved")
+    raise NonFiniteError(f"training state turned non-finite at iteration {first_iteration + i} "
+                         f"(seed{'s' if len(seeds) > 1 else ''} {', '.join(map(str, seeds))}; non-finite counts: "
+                         f"{counts}); stopped without saving it; {where}")
+
+
 def run_training(config: train.TrainConfig, env, demos, seeds: int, seed: int = 0, log=print,
-                 chunk_evals: int = 1):
-    """Trains `seeds` seeds vmapped in one program; returns `(state, metrics)` as numpy, leading axis [S]."""
+                 chunk_evals: int = 1, checkpoint_dir=None, checkpoint_every: int = 1, max_to_keep: int = 2,
+                 resume: bool = False):
+    """Trains `seeds` seeds vmapped in one program; returns `(state, metrics)` as numpy, leading axis [S].
+
+    The run goes in chunks of `chunk_evals` evaluation blocks (`config.eval_every` iterations each),
+    logging after each. With `checkpoint_dir`, the whole state and the metrics so far are saved
+    there after every `checkpoint_every` chunks and after the last (`checkpoint.py`, the last
+    `max_to_keep` kept); `resume=True` continues from the latest intact checkpoint, and the result
+    equals an uninterrupted run's bitwise (same program, same chunks). Without `resume`, a
+    `checkpoint_dir` that holds checkpoints is refused (FileExistsError). A chunk whose state turns
+    non-finite raises `NonFiniteError`; it is not saved.
+    """
+    chunk_iterations = config.eval_every * chunk_evals
+    if checkpoint_every < 1:
+        raise ValueError(f"checkpoint_every must be >= 1, got {checkpoint_every}")
+    if config.num_iterations % chunk_iterations:
+        raise ValueError(f"num_iterations ({config.num_iterations}) must be a multiple of eval_every * chunk_evals "
+                         f"({chunk_iterations})")
     trainer = train.make_trainer(config, env, demos)
     keys = jax.random.split(jax.random.key(seed), seeds)
     init = jax.jit(jax.vmap(trainer.init))
     run = jax.jit(jax.vmap(lambda s: trainer.run(s, chunk_evals)))
+    info = run_info(config, env, demos, seeds, seed, chunk_iterations)
+    ckpt = None
+    if checkpoint_dir is not None:
+        checkpoint_dir = Path(checkpoint_dir)
+        if resume and not checkpoint.steps_in(checkpoint_dir):
+            raise checkpoint.CheckpointError(f"no checkpoint to resume from in {checkpoint_dir}")
+        if not resume and checkpoint.steps_in(checkpoint_dir):
+            raise FileExistsError(f"{checkpoint_dir} holds checkpoints of an earlier run; resume it (--resume) or "
+                                  f"choose another output folder (nothing is deleted)")
+        ckpt = checkpoint.Checkpoints(checkpoint_dir, max_to_keep)
+    elif resume:
+        raise ValueError("resume=True needs a checkpoint_dir")
     state = init(keys)
-    num_chunks = config.num_iterations // (config.eval_every * chunk_evals)
-    chunks = []
-    start = time.time()
-    for c in range(num_chunks):
-        t0 = time.time()
-        state, metrics = run(state)
-        metrics = jax.device_get(metrics)
-        chunks.append(metrics)
-        done = (c + 1) * config.eval_every * chunk_evals
-        ev = np.asarray(metrics["eval"]["eval/return_mean"])[:, -1]
-        log(f"  iter {done:4d}/{config.num_iterations}  eval return {np.mean(ev):8.2f} +- {np.std(ev):6.2f} "
-            f"over {seeds} seeds  ({time.time() - t0:5.1f} s, total {time.time() - start:6.1f} s)")
+    done, chunks, last_saved, seconds = 0, [], None, []
+    try:
+        if resume:
+            done, state, restored, _ = ckpt.restore(state, info)
+            if done % chunk_iterations or done > config.num_iterations:
+                raise checkpoint.CheckpointError(f"{checkpoint_dir / str(done)} is at iteration {done}, not a chunk "
+                                                 f"boundary of this run")
+            moved = ckpt.quarantine(done)
+            if moved:
+                log(f"  moved damaged checkpoints aside: {', '.join(p.name for p in moved)}")
+            chunks, last_saved = [restored], done
+            log(f"  resuming from iteration {done}/{config.num_iterations} ({checkpoint_dir / str(done)})")
+        start = time.time()
+        for c in range(done // chunk_iterations, config.num_iterations // chunk_iterations):
+            t0 = time.time()
+            state, metrics = run(state)
+            metrics = jax.device_get(metrics)
+            chunks.append(metrics)
+            done = (c + 1) * chunk_iterations
+            ev = np.asarray(metrics["eval"]["eval/return_mean"])[:, -1]
+            seconds.append(time.time() - t0)
+            log(f"  iter {done:4d}/{config.num_iterations}  eval return {np.mean(ev):8.2f} +- {np.std(ev):6.2f} "
+                f"over {seeds} seeds  ({seconds[-1]:5.1f} s, total {time.time() - start:6.1f} s)")
+            _check_finite(metrics, done - chunk_iterations + 1, checkpoint_dir, last_saved)
+            if ckpt is not None and ((c + 1) % checkpoint_every == 0 or done == config.num_iterations):
+                if len(chunks) > 1:
+                    chunks = [jax.tree.map(lambda *xs: np.concatenate(xs, axis=1), *chunks)]
+                path = ckpt.save(done, state, chunks[0], info)
+                last_saved = done
+                log(f"  checkpoint: saved iteration {done} ({path})")
+    finally:
+        if ckpt is not None:
+            ckpt.close()
     metrics = jax.tree.map(lambda *xs: np.concatenate(xs, axis=1), *chunks)
+    metrics["chunk_seconds"] = np.asarray(seconds)  # wall seconds of each chunk run by this call
     return state, metrics
+
+
+def _steady_seconds_per_iteration(chunk_seconds, config: train.TrainConfig, chunk_evals: int = 1) -> float:
+    """Wall seconds per iteration without compilation: the mean over the chunks after the first (which
+    compiles), or the only chunk's; NaN if this call ran none (a resumed run that had finished)."""
+    chunk_seconds = np.asarray(chunk_seconds, np.float64)
+    if chunk_seconds.size == 0:
+        return float("nan")
+    steady = chunk_seconds[1:] if chunk_seconds.size > 1 else chunk_seconds
+    return float(steady.mean() / (config.eval_every * chunk_evals))
 
 
 def convergence(metrics, config: train.TrainConfig) -> dict:
@@ -166,19 +261,23 @@ def plot_curve(out: Path, metrics: dict, title: str, expert_score: float | None 
 
 
 def train_imitation(task: str, method: str, env, demos, seeds: int, out: Path | None, seed: int = 0,
-                    log=print, **overrides) -> dict:
-    """Runs one method (GAIL or IRL family) on `task` from `demos`; returns the summary dict."""
+                    log=print, checkpoint_dir=None, checkpoint_every: int = 1, resume: bool = False,
+                    **overrides) -> dict:
+    """Runs one method (GAIL or IRL family) on `task` from `demos`; returns the summary dict.
+    `checkpoint_dir`, `checkpoint_every`, `resume`: see `run_training`."""
     train_demos, _ = data.train_test_split(demos)
     config = config_for(task, method, env, demos, **overrides)
     t0 = time.time()
-    _, metrics = run_training(config, env, train_demos, seeds, seed, log)
+    _, metrics = run_training(config, env, train_demos, seeds, seed, log, checkpoint_dir=checkpoint_dir,
+                              checkpoint_every=checkpoint_every, resume=resume)
     elapsed = time.time() - t0
     final = np.asarray(metrics["eval"]["eval/return_mean"])[:, -1]
     summary = {"task": task, "method": method, "seeds": seeds, "final_return": _stats(final),
+               "final_return_episode_std": np.asarray(metrics["eval"]["eval/return_std"])[:, -1].tolist(),
                "expert_score": config.expert_score, "random_score": config.random_score,
                "normalized_score": _stats(train.normalized_score(final, config.expert_score, config.random_score)),
                "convergence": convergence(metrics, config), "wall_seconds": elapsed,
-               "seconds_per_iteration": elapsed / config.num_iterations,
+               "seconds_per_iteration": _steady_seconds_per_iteration(metrics["chunk_seconds"], config),
                "config": {k: (v if isinstance(v, (str, int, float, bool)) else float(v))
                           for k, v in vars(config).items()},
                "environment": environment_info()}
@@ -203,7 +302,12 @@ def train_bc(task: str, env, demos, seeds: int, out: Path | None, simile: bool =
     log(f"  bc{'+simile' if simile else ''}: eval return {final.mean():.2f} +- {final.std():.2f} "
         f"over {seeds} seeds ({elapsed:.1f} s)")
     summary = {"task": task, "method": "bc+simile" if simile else "bc", "seeds": seeds,
-               "final_return": _stats(final), "expert_score": expert_score,
+               "final_return": _stats(final),
+               "final_return_episode_std": np.asarray(metrics["eval/return_std"]).reshape(-1).tolist(),
+               "expert_score": expert_score, "random_score": random_score_of(env, demos),
+               "normalized_score": _stats(train.normalized_score(final, expert_score, random_score_of(env, demos))),
+               "config": {k: (v if isinstance(v, (str, int, float, bool)) else float(v))
+                          for k, v in vars(config).items()},
                "best_test_nll": _stats(metrics["best_test_nll"]), "wall_seconds": elapsed,
                "environment": environment_info()}
     if out is not None:

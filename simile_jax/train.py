@@ -257,8 +257,6 @@ def make_trainer(config: TrainConfig, env, demos=None) -> Trainer:
             "trpo/improvement": info.improvement,
             "trpo/num_backtracks": info.num_backtracks.astype(jnp.float32),
             "trpo/nonfinite": info.nonfinite.astype(jnp.float32),
-            "nonfinite/obs": jnp.sum(~jnp.isfinite(traj.obs)).astype(jnp.float32),
-            "nonfinite/reward": jnp.sum(~jnp.isfinite(reward)).astype(jnp.float32),
         })
         new_state = TrainState(
             policy_params=policy_params,
@@ -270,6 +268,8 @@ def make_trainer(config: TrainConfig, env, demos=None) -> Trainer:
             key=key,
             iteration=state.iteration + 1,
         )
+        metrics.update(guards(traj.obs, reward, metrics.get("classifier/nonfinite", 0.0),
+                              [info.grad_norm, metrics.get("classifier/grad_norm", 0.0)], new_state))
         return new_state, metrics
 
     def evaluate(state: TrainState, key, num_episodes: int = cfg.eval_episodes):
@@ -291,6 +291,28 @@ def make_trainer(config: TrainConfig, env, demos=None) -> Trainer:
         return state, {"train": metrics, "eval": evals}
 
     return Trainer(init=init, iteration=iteration, run=run, evaluate=evaluate)
+
+
+def count_nonfinite(tree) -> jax.Array:
+    """Number of NaN / inf entries over the float leaves of `tree` (float32 scalar; keys and ints skipped)."""
+    counts = [jnp.sum(~jnp.isfinite(x)) for x in jax.tree.leaves(tree)
+              if jnp.issubdtype(jnp.asarray(x).dtype, jnp.inexact)]
+    return sum(counts, jnp.zeros((), jnp.int32)).astype(jnp.float32)
+
+
+def guards(obs, reward, classifier_nonfinite, grad_norms, new_state) -> dict:
+    """The iteration's numerical guards (float32 scalars), counts of non-finite values in
+    `guard/nonfinite_obs` the rollout's observations [T, B, O], `guard/nonfinite_reward` the rewards
+    trained on [T, B], `guard/nonfinite_classifier` the classifier's scores in its last update (0 for
+    "rl"), `guard/nonfinite_grad` the gradient norms (TRPO's policy gradient, the classifier's) and
+    `guard/nonfinite_state` the whole new `TrainState`; hosts stop a run whose state count is > 0."""
+    return {
+        "guard/nonfinite_obs": count_nonfinite(obs),
+        "guard/nonfinite_reward": count_nonfinite(reward),
+        "guard/nonfinite_classifier": jnp.asarray(classifier_nonfinite, jnp.float32),
+        "guard/nonfinite_grad": count_nonfinite([jnp.asarray(g, jnp.float32) for g in grad_norms]),
+        "guard/nonfinite_state": count_nonfinite(new_state),
+    }
 
 
 def normalized_score(returns, expert_score, random_score):

@@ -1,0 +1,152 @@
+"""`simile-jax reproduce`: run a declarative grid of tasks x methods x seeds into one results folder.
+
+The grid is a TOML file (default `experiments/table1.toml`, sections `full`, `ablation`, `quick`).
+Each (task, method) is one program with its seeds vmapped; its results go to
+`RESULTS/TASK/METHOD/` (`evaluation.json`, `eval_curve.csv`, `metrics.csv`, a learning curve).
+`RESULTS/index.json` lists every finished run with its config, versions, device and time, and
+`RESULTS/results.csv` has one row per run. Running the same command again skips the runs already
+finished, so an interrupted grid resumes where it stopped; nothing in the folder is deleted.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import time
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from simile_jax import assets, data, envs, methods, runner
+
+DEFAULT_GRID = Path(__file__).resolve().parent.parent / "experiments" / "table1.toml"
+SECTIONS = ("full", "ablation", "quick")
+
+
+@dataclass(frozen=True)
+class Grid:
+    """Tasks x methods, seeds per task, and per-task overrides of the task defaults."""
+
+    tasks: tuple[str, ...]
+    methods: tuple[str, ...]
+    seeds: dict[str, int]
+    iterations: dict[str, int] = field(default_factory=dict)
+    num_envs: dict[str, int] = field(default_factory=dict)
+
+
+def _family(task: str) -> str:
+    return "classic" if task.removesuffix("-po") in envs.CLASSIC_NAMES else "mjx"
+
+
+def load_grid(path: Path = DEFAULT_GRID, section: str = "full") -> Grid:
+    """The grid of `section` in the TOML file at `path`; ValueError naming what is wrong."""
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"no grid file at {path}; pass --grid PATH (see experiments/table1.toml)")
+    try:
+        spec = tomllib.loads(path.read_text())[section]
+    except tomllib.TOMLDecodeError as err:
+        raise ValueError(f"{path} is not valid TOML: {err}") from None
+    except KeyError:
+        raise ValueError(f"{path} has no [{section}] grid") from None
+    tasks, names = tuple(spec.get("tasks", ())), tuple(spec.get("methods", ()))
+    if not tasks or not names:
+        raise ValueError(f"[{section}] of {path} needs non-empty 'tasks' and 'methods'")
+    check(tasks, names)
+    seeds = spec.get("seeds", 1)
+    per_task = {t: int(seeds[_family(t)] if isinstance(seeds, dict) else seeds) for t in tasks}
+    return Grid(tasks, names, per_task, dict(spec.get("iterations", {})), dict(spec.get("num_envs", {})))
+
+
+def check(tasks, names) -> None:
+    """ValueError listing the valid names if a task or method is unknown."""
+    for t in tasks:
+        if t not in envs.NAMES + envs.PO_NAMES:
+            raise ValueError(f"unknown task {t!r}; expected among {', '.join(envs.NAMES + envs.PO_NAMES)}")
+    for m in names:
+        if m not in methods.METHOD_NAMES:
+            raise ValueError(f"unknown method {m!r}; expected among {', '.join(methods.METHOD_NAMES)}")
+
+
+def select(grid: Grid, tasks=None, names=None, seeds: int | None = None) -> Grid:
+    """The grid restricted to `tasks` and `names` (any listed ones, even outside the grid), seeds overridden."""
+    tasks, names = tuple(tasks or grid.tasks), tuple(names or grid.methods)
+    check(tasks, names)
+    per_task = {t: seeds or grid.seeds.get(t, 1) for t in tasks}
+    return Grid(tasks, names, per_task, grid.iterations, grid.num_envs)
+
+
+def _demos_file(task: str, demos_dir: Path | None) -> Path:
+    if demos_dir is not None:
+        path = Path(demos_dir) / f"{task}.npz"
+        if not path.exists():
+            raise FileNotFoundError(f"no demonstrations for {task!r} at {path}")
+        return path
+    return assets.demos_path(task)
+
+
+def _open_results(root: Path) -> list[dict]:
+    """The index of a results folder made by `reproduce`; a new folder starts an empty one."""
+    index = root / "index.json"
+    if index.exists():
+        return json.loads(index.read_text())["runs"]
+    if root.exists() and any(root.iterdir()):
+        raise FileExistsError(f"{root} is not empty and holds no index.json of a reproduce run; "
+                              f"choose another results folder")
+    root.mkdir(parents=True, exist_ok=True)
+    return []
+
+
+def _write_index(root: Path, runs: list[dict]) -> None:
+    tmp = root / "index.json.tmp"
+    tmp.write_text(json.dumps({"runs": runs}, indent=2))
+    tmp.replace(root / "index.json")
+    fields = ["task", "method", "seeds", "return_mean", "return_std_over_seeds", "normalized_mean",
+              "normalized_std", "iterations_to_90_mean", "seconds_per_iteration", "wall_seconds", "path"]
+    with open(root / "results.csv", "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=fields)
+        writer.writeheader()
+        for r in runs:
+            s = r["summary"]
+            conv = s.get("convergence", {}).get("iterations_to_90", [])
+            reached = [i for i in conv if i >= 0]
+            norm = s.get("normalized_score", {})
+            writer.writerow({"task": r["task"], "method": r["method"], "seeds": r["seeds"],
+                             "return_mean": s["final_return"]["mean"],
+                             "return_std_over_seeds": s["final_return"]["std"],
+                             "normalized_mean": norm.get("mean", ""), "normalized_std": norm.get("std", ""),
+                             "iterations_to_90_mean": sum(reached) / len(reached) if reached else "",
+                             "seconds_per_iteration": s.get("seconds_per_iteration", ""),
+                             "wall_seconds": s["wall_seconds"], "path": r["path"]})
+
+
+def reproduce(grid: Grid, root: Path, demos_dir: Path | None = None, seed: int = 0, log=print) -> list[dict]:
+    """Runs every (task, method) of `grid` not yet finished in `root`; returns the index's runs."""
+    root = Path(root)
+    runs = _open_results(root)
+    done = {(r["task"], r["method"]) for r in runs}
+    demos_files = {t: _demos_file(t, demos_dir) for t in grid.tasks}  # fail before any run starts
+    for task in grid.tasks:
+        todo = [m for m in grid.methods if (task, m) not in done]
+        if not todo:
+            continue
+        env = envs.make(task)
+        demos = data.load_demos(demos_files[task], task=env)
+        for method in todo:
+            out = root / task / method
+            out.mkdir(parents=True, exist_ok=True)
+            seeds = grid.seeds[task]
+            log(f"{task} / {method}: {seeds} seeds")
+            t0 = time.time()
+            if method.startswith("bc"):
+                summary = runner.train_bc(task, env, demos, seeds, out, simile=method == "bc+simile", seed=seed,
+                                          log=log)
+            else:
+                summary = runner.train_imitation(task, method, env, demos, seeds, out, seed=seed, log=log,
+                                                 num_iterations=grid.iterations.get(task),
+                                                 num_envs=grid.num_envs.get(task))
+            runs.append({"task": task, "method": method, "seeds": seeds, "path": f"{task}/{method}",
+                         "demos": str(demos_files[task]), "finished": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+                         "elapsed_seconds": time.time() - t0, "summary": summary})
+            _write_index(root, runs)
+    return runs

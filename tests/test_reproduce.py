@@ -1,0 +1,95 @@
+"""`simile-jax reproduce` and `report`: the grid file, resuming a results folder, the report's tables."""
+
+import json
+import re
+
+import numpy as np
+import pytest
+
+from simile_jax import cli, reproduce
+from simile_jax import report as report_mod
+
+
+@pytest.mark.parametrize("section", reproduce.SECTIONS)
+def test_shipped_grid_sections_load(section):
+    grid = reproduce.load_grid(reproduce.DEFAULT_GRID, section)
+    assert grid.tasks and grid.methods and set(grid.seeds) == set(grid.tasks)
+    if section == "full":
+        assert grid.seeds["cartpole"] == 5 and grid.seeds["hopper"] == 3
+        assert set(grid.methods) == {"bc", "irl", "irl+simile", "gail", "gail+simile"}
+
+
+@pytest.mark.parametrize("text, message", [
+    ("[full]\ntasks = ['cartpole']\nmethods = ['gail']\n", "no [quick] grid"),
+    ("[quick]\ntasks = ['nosuch']\nmethods = ['gail']\n", "unknown task 'nosuch'"),
+    ("[quick]\ntasks = ['cartpole']\nmethods = ['gial']\n", "unknown method 'gial'"),
+    ("[quick]\ntasks = []\nmethods = ['gail']\n", "non-empty"),
+    ("[quick\n", "not valid TOML"),
+])
+def test_bad_grids_are_refused(tmp_path, text, message):
+    path = tmp_path / "grid.toml"
+    path.write_text(text)
+    with pytest.raises(ValueError, match=message.replace("[", r"\[").replace("]", r"\]")):
+        reproduce.load_grid(path, "quick")
+
+
+def test_episode_std_pools_seeds():
+    rng = np.random.default_rng(0)
+    episodes = rng.normal(size=(3, 16)) + np.arange(3)[:, None]  # 3 seeds x 16 episodes
+    summary = {"final_return": {"values": episodes.mean(axis=1).tolist()},
+               "final_return_episode_std": episodes.std(axis=1).tolist()}
+    assert report_mod.episode_std(summary) == pytest.approx(episodes.std(), rel=1e-9)
+
+
+GRID = """
+[tiny]
+tasks = ["cartpole"]
+methods = ["gail"]
+seeds = 2
+iterations = { cartpole = 10 }
+num_envs = { cartpole = 8 }
+"""
+
+
+def test_reproduce_resumes_and_reports(tmp_path):
+    path = tmp_path / "grid.toml"
+    path.write_text(GRID)
+    grid = reproduce.load_grid(path, "tiny")
+    root = tmp_path / "results"
+    lines = []
+    runs = reproduce.reproduce(grid, root, log=lines.append)
+    assert [(r["task"], r["method"], r["seeds"]) for r in runs] == [("cartpole", "gail", 2)]
+    index = json.loads((root / "index.json").read_text())["runs"][0]
+    assert index["summary"]["config"]["num_envs"] == 8 and index["summary"]["config"]["num_iterations"] == 10
+    assert "jax" in index["summary"]["environment"] and (root / "cartpole" / "gail" / "eval_curve.csv").exists()
+    assert (root / "results.csv").read_text().splitlines()[1].startswith("cartpole,gail,2,")
+
+    before = (root / "index.json").read_text()
+    lines.clear()
+    reproduce.reproduce(grid, root, log=lines.append)  # finished runs are skipped
+    assert lines == [] and (root / "index.json").read_text() == before
+
+    out = report_mod.write_report(root)
+    text = out.read_text()
+    assert re.search(r"\| gail \| -?[0-9.]+ \+- [0-9.]+ / 200\.00 \+- 0\.00 \|", text)  # ours beside the paper's
+    assert "177.19 +- 52.83" in text  # the paper's BC row, which we did not run
+    assert (root / "figures" / "curve_cartpole.png").stat().st_size > 0
+
+
+def test_foreign_folder_is_refused(tmp_path, capsys):
+    (tmp_path / "mine.txt").write_text("keep me")
+    assert cli.main(["reproduce", "--quick", "--tasks", "cartpole", "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "index.json" in err[0]
+    assert (tmp_path / "mine.txt").read_text() == "keep me"
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["reproduce", "--tasks", "nosuch"], "unknown task 'nosuch'"),
+    (["reproduce", "--methods", "gial"], "unknown method 'gial'"),
+    (["report", "/nonexistent/results"], "no index.json"),
+])
+def test_user_errors_are_one_line(argv, message, capsys, tmp_path):
+    assert cli.main(argv + (["--out", str(tmp_path / "r")] if argv[0] == "reproduce" else [])) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and message in err[0]
