@@ -25,6 +25,9 @@ import jax  # noqa: E402
 from benchmarks.common import device_slug, median_seconds, write_results  # noqa: E402
 from simile_jax import envs, expert, methods, networks, normalizer, train  # noqa: E402
 
+# TRPO on the true reward, MLP or LSTM policy: the policy's cost alone, without a classifier.
+RL_METHODS = {"rl": dict(method="rl"), "rl+lstm": dict(method="rl", policy="lstm")}
+
 
 def random_demos(env, num_trajectories: int = 10):
     policy = networks.make_policy("mlp", env.observation_size, env.action_size, env.discrete, 16)
@@ -40,7 +43,7 @@ def peak_memory_bytes():
 
 def bench(env, demos, method: str, num_envs: int, rollout_length: int, iterations: int, repeats: int,
           hidden_size: int) -> dict:
-    switches = {"rl": dict(method="rl")}.get(method) or methods.method_switches(method)
+    switches = RL_METHODS.get(method) or methods.method_switches(method)
     config = train.TrainConfig(num_envs=num_envs, rollout_length=rollout_length, num_iterations=iterations,
                                eval_every=iterations, hidden_size=hidden_size, **switches)
     trainer = train.make_trainer(config, env, demos if switches["method"] != "rl" else None)
@@ -66,7 +69,8 @@ def bench(env, demos, method: str, num_envs: int, rollout_length: int, iteration
 def main():
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--tasks", nargs="+", default=["cartpole"], choices=envs.NAMES)
-    parser.add_argument("--methods", nargs="+", default=["rl", "gail", "gail+simile", "irl", "irl+simile"])
+    parser.add_argument("--methods", nargs="+", default=["rl", "rl+lstm", "gail", "gail+lstm-policy", "gail+simile",
+                                                         "irl", "irl+simile"])
     parser.add_argument("--num-envs", nargs="+", type=int, default=[100])
     parser.add_argument("--rollout-length", type=int, default=50)
     parser.add_argument("--hidden-size", type=int, default=100)

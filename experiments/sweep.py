@@ -61,18 +61,18 @@ def main(argv=None):
     state = init(keys, values)
     curves, iterations = [], []
     start = time.time()
-    for c in range(config.num_iterations // config.eval_every):
+    for _ in range(config.num_iterations // config.eval_every):
         state, metrics = run(state, values)
         ev = jax.device_get(metrics["eval"])
         curves.append(np.asarray(ev["eval/return_mean"])[:, -1])
         iterations.append(int(np.asarray(ev["eval/iteration"])[0, -1]))
         by_value = curves[-1].reshape(len(args.values), args.seeds).mean(axis=1)
         print(f"  iter {iterations[-1]:4d}/{config.num_iterations}  mean eval return per value "
-              + "  ".join(f"{v:g}: {r:8.2f}" for v, r in zip(args.values, by_value)) +
+              + "  ".join(f"{v:g}: {r:8.2f}" for v, r in zip(args.values, by_value, strict=True)) +
               f"  ({time.time() - start:6.1f} s)", flush=True)
     curve = np.stack(curves, axis=1).reshape(len(args.values), args.seeds, -1)  # [V, S, E]
     results = []
-    for v, runs in zip(args.values, curve):
+    for v, runs in zip(args.values, curve, strict=True):
         final = runs[:, -1]
         norm = np.asarray(train.normalized_score(final, config.expert_score, config.random_score))
         conv = {}
@@ -89,7 +89,8 @@ def main(argv=None):
                "expert_score": config.expert_score, "random_score": config.random_score,
                "std_is_over": "seeds (each seed's return is the mean of its eval_episodes episodes)",
                "wall_seconds": time.time() - start, "results": results,
-               "config": {k: (v if isinstance(v, (str, int, float, bool)) else float(v)) for k, v in vars(config).items()},
+               "config": {k: (v if isinstance(v, (str, int, float, bool)) else float(v))
+                          for k, v in vars(config).items()},
                "command": " ".join(["python3"] + sys.argv), "environment": runner.environment_info()}
     (out / "sweep.json").write_text(json.dumps(summary, indent=2))
     for r in results:

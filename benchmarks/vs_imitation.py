@@ -1,0 +1,366 @@
+"""Our GAIL and GAIL+SIMILE against HumanCompatibleAI `imitation`'s GAIL, on CartPole, same CPU, one run.
+
+    python benchmarks/vs_imitation.py                     # both sides -> results/vs_imitation_cpu.json
+    python benchmarks/vs_imitation.py --sides ours         # our side only
+    python benchmarks/vs_imitation.py --quick              # smoke run, tiny caps -> /tmp/vs_imitation_quick.json
+
+Both sides learn from the same expert trajectories (by default all K = 10 of the shipped
+`simile_jax/assets/demos/cartpole.npz`; `--demo-split train` uses the 7 that `simile-jax train`
+trains on) on the same task: 200-step CartPole (ours in JAX; theirs gymnasium `CartPole-v1`
+with `max_episode_steps=200`), expert return 200, random return from the demo file (20.9).
+Each run is one seed (imitation trains one per process); our methods run with the task
+defaults of `runner.config_for("cartpole", ...)` (100 envs x 50 steps per iteration, 50
+iterations) except that the true return is evaluated after every iteration (`--eval-every 1`,
+16 episodes), so that the crossing is resolved to 5,000 env steps on both sides.
+
+Figures per run: env steps/s (training env steps / training seconds, evaluation excluded on
+both sides), seconds and env steps to the first evaluation whose mean true return reaches 90% of
+the expert's normalised score ((r - random) / (expert - random) >= 0.9), final and best return.
+Ours also reports its compile time apart and the time to 90% with it included. Theirs runs
+`benchmarks/imitation_gail.py` in a virtual environment of its own (`ensure_venv`, default
+`/tmp/imitation-venv` or `$SIMILE_IMITATION_VENV`), with torch limited to `--their-threads`
+threads (default 1: with the default 2 on this 2-core machine, their small networks ran 10x
+slower in our smoke runs). Ratios are ours / theirs: below 1 for times means ours is faster,
+above 1 for env steps/s means ours is faster.
+
+`--vmap-seeds N` adds, per method, N seeds `vmap`-ed in one program (what our design is for):
+its env steps/s over all seeds and each seed's time to 90%.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+ROOT = os.path.dirname(HERE)
+sys.path.insert(0, ROOT)
+
+from benchmarks.common import write_results  # noqa: E402
+from benchmarks.imitation_gail import first_crossing, normalized  # noqa: E402
+
+VENV_DEFAULT = os.environ.get("SIMILE_IMITATION_VENV", "/tmp/imitation-venv")
+# torch first and alone: on this machine pip's find-links holds the CPU build of 2.13.0, which
+# then satisfies imitation's `torch>=1.4` (elsewhere `torch==2.13.0` from PyPI is the CUDA build).
+TORCH_REQUIREMENT = "torch==2.13.0"
+VENV_REQUIREMENTS = ("imitation==1.0.1", "stable-baselines3==2.2.1", "sb3-contrib==2.2.1", "numpy<2")
+VENV_CHECK = "import torch, imitation, stable_baselines3, sb3_contrib, gymnasium"
+THEIR_SCRIPT = os.path.join(HERE, "imitation_gail.py")
+TASK = "cartpole"
+
+
+def _venv_works(python: str) -> bool:
+    if not os.path.exists(python):
+        return False
+    return subprocess.run([python, "-c", VENV_CHECK], capture_output=True).returncode == 0
+
+
+def ensure_venv(path: str = VENV_DEFAULT, log=print) -> str:
+    """The python of a virtual environment at `path` holding imitation 1.0.1, stable-baselines3 and
+    sb3-contrib 2.2.1 and torch 2.13.0; creates it (or completes it) with pip when it is missing.
+    Never touches the project's own environment."""
+    python = os.path.join(path, "bin", "python")
+    if _venv_works(python):
+        return python
+    if not os.path.exists(python):
+        log(f"creating the imitation venv at {path}")
+        subprocess.run([sys.executable, "-m", "venv", path], check=True)
+    pip = [python, "-m", "pip", "install", "--quiet"]
+    log(f"installing {TORCH_REQUIREMENT} into {path}")
+    subprocess.run([*pip, TORCH_REQUIREMENT], check=True)
+    log(f"installing {' '.join(VENV_REQUIREMENTS)} into {path}")
+    subprocess.run([*pip, *VENV_REQUIREMENTS], check=True)
+    if not _venv_works(python):
+        raise RuntimeError(f"{path}: the venv still cannot `{VENV_CHECK}` after installing")
+    return python
+
+
+def venv_versions(python: str) -> dict:
+    code = (f"import json, sys; sys.path.insert(0, {HERE!r}); from imitation_gail import package_versions; "
+            "print(json.dumps(package_versions()))")
+    out = subprocess.run([python, "-c", code], capture_output=True, text=True, check=True)
+    return json.loads(out.stdout)
+
+
+# ---------------------------------------------------------------------------------------------
+# Our side
+
+
+def load_demos(split: str):
+    from simile_jax import assets, data
+
+    demos = data.load_demos(assets.demos_path(TASK))
+    if split == "all":
+        return demos, list(range(demos.num_trajectories))
+    train_idx, _ = data.split_indices(demos.num_trajectories)
+    return demos.take(train_idx), [int(i) for i in train_idx]
+
+
+def run_ours(method: str, demos, args, seeds: int = 1, log=print) -> dict:
+    """One run of `method` (one seed, or `seeds` vmapped), timed per evaluation block."""
+    import jax
+    import numpy as np
+
+    from simile_jax import envs, runner, train
+
+    env = envs.make(TASK)
+    config = runner.config_for(TASK, method, env, demos, eval_every=args.eval_every, num_iterations=args.iterations,
+                               eval_episodes=args.eval_episodes)
+    trainer = train.make_trainer(config, env, demos)
+
+    def block(state):
+        return jax.lax.scan(lambda s, _: trainer.iteration(s), state, None, config.eval_every)
+
+    def evaluate(state):  # as trainer.run does after each block
+        key_eval, key = jax.random.split(state.key)
+        returns = trainer.evaluate(state.replace(key=key), key_eval)
+        return state.replace(key=key), returns
+
+    init = trainer.init
+    if seeds > 1:
+        init, block, evaluate = jax.vmap(init), jax.vmap(block), jax.vmap(evaluate)
+        key = jax.random.split(jax.random.key(args.seed), seeds)
+    else:
+        key = jax.random.key(args.seed)
+    t0 = time.perf_counter()
+    state = jax.block_until_ready(jax.jit(init)(key))
+    block_c = jax.jit(block).lower(state).compile()
+    eval_c = jax.jit(evaluate).lower(state).compile()
+    compile_seconds = time.perf_counter() - t0
+
+    steps_per_block = config.num_envs * config.rollout_length * config.eval_every
+    train_seconds = eval_seconds = 0.0
+    block_seconds, curve = [], []
+    for b in range(config.num_iterations // config.eval_every):
+        t0 = time.perf_counter()
+        state, metrics = block_c(state)
+        jax.block_until_ready((state, metrics))
+        dt = time.perf_counter() - t0
+        train_seconds += dt
+        block_seconds.append(dt)
+        t0 = time.perf_counter()
+        state, returns = eval_c(state)
+        returns = np.asarray(jax.device_get(returns)).reshape(seeds, -1)
+        eval_seconds += time.perf_counter() - t0
+        mean = returns.mean(axis=1)
+        curve.append({"iteration": (b + 1) * config.eval_every, "env_steps": (b + 1) * steps_per_block,
+                      "train_seconds": train_seconds, "return_mean": mean.tolist() if seeds > 1 else float(mean[0]),
+                      "return_std": returns.std(axis=1).tolist() if seeds > 1 else float(returns.std())})
+        if args.verbose:
+            log(f"  {method} x{seeds}: it {(b + 1) * config.eval_every:4d}  {train_seconds:7.1f} s  "
+                f"return {np.mean(mean):7.2f}")
+        if train_seconds >= args.max_seconds:
+            break
+        if args.stop_at_threshold and normalized(mean, config.expert_score, config.random_score).min() >= args.fraction:
+            break
+    env_steps = len(curve) * steps_per_block
+    fraction, expert, random = args.fraction, config.expert_score, config.random_score
+    per_seed = []
+    for s in range(seeds):
+        rets = [c["return_mean"][s] if seeds > 1 else c["return_mean"] for c in curve]
+        per_seed.append(first_crossing(rets, [c["env_steps"] for c in curve], [c["train_seconds"] for c in curve],
+                                       expert, random, fraction))
+    crossing = per_seed[0] if seeds == 1 else None
+    final = curve[-1]["return_mean"] if curve else None
+    out = {
+        "side": "ours", "method": method, "seeds": seeds, "vmapped": seeds > 1, "seed": args.seed,
+        "algorithm": f"simile_jax {method} (TRPO generator)", "env": f"simile_jax envs.make({TASK!r})",
+        "num_demo_trajectories": int(demos.num_trajectories), "expert_score": float(expert),
+        "random_score": float(random), "fraction": fraction,
+        "threshold_return": float(random + fraction * (expert - random)),
+        "compile_seconds": compile_seconds,
+        "compile_includes": "jit of init (and its run), lower + compile of one evaluation block and of the evaluation",
+        "train_env_steps": env_steps * seeds, "train_seconds": train_seconds,
+        "env_steps_per_second": env_steps * seeds / train_seconds if train_seconds else None,
+        "env_steps_per_second_includes": "the jitted iterations (rollout, classifier update, GAE, TRPO, value fit); "
+                                         "not evaluation, not compile",
+        "seconds_per_iteration_median": statistics.median(block_seconds) / config.eval_every if block_seconds else None,
+        "eval_seconds": eval_seconds,
+        "stopped_by": ("iterations" if len(curve) == config.num_iterations // config.eval_every else
+                       "max_seconds" if train_seconds >= args.max_seconds else "threshold"),
+        "caps": {"iterations": config.num_iterations, "max_seconds": args.max_seconds},
+        "eval": {"every_iterations": config.eval_every, "every_steps": steps_per_block,
+                 "episodes": config.eval_episodes, "deterministic": False},
+        "config": {k: (v if isinstance(v, (str, int, float, bool)) else float(v)) for k, v in vars(config).items()},
+        "curve": curve,
+    }
+    if seeds == 1:
+        out.update(time_to_threshold_seconds=crossing and crossing["seconds"],
+                   time_to_threshold_with_compile_seconds=crossing and crossing["seconds"] + compile_seconds,
+                   steps_to_threshold=crossing and crossing["env_steps"], crossing=crossing,
+                   final_return=final, best_return=max((c["return_mean"] for c in curve), default=None))
+    else:
+        reached = [c for c in per_seed if c is not None]
+        out.update(per_seed_crossing=per_seed, seeds_reaching_threshold=len(reached),
+                   time_to_threshold_all_seeds_seconds=(max(c["seconds"] for c in reached)
+                                                        if len(reached) == seeds else None),
+                   final_return=final, final_return_mean=float(sum(final) / seeds) if final else None)
+    return out
+
+
+# ---------------------------------------------------------------------------------------------
+# Their side
+
+
+def run_theirs(python: str, generator: str, demo_indices, args, log=print) -> dict:
+    with tempfile.TemporaryDirectory() as tmp:
+        out = os.path.join(tmp, f"{generator}.json")
+        cmd = [python, THEIR_SCRIPT, "--generator", generator, "--num-envs", str(args.their_num_envs),
+               "--max-steps", str(args.their_max_steps), "--max-seconds", str(args.max_seconds),
+               "--eval-every-steps", str(args.their_eval_every_steps), "--eval-episodes", str(args.eval_episodes),
+               "--fraction", str(args.fraction), "--seed", str(args.seed), "--threads", str(args.their_threads),
+               "--log-dir", os.path.join(tmp, "log"), "--out", out,
+               "--demo-indices", *map(str, demo_indices)]
+        if args.verbose:
+            cmd.append("--verbose")
+        if args.stop_at_threshold:
+            cmd.append("--stop-at-threshold")
+        t0 = time.perf_counter()
+        proc = subprocess.run(cmd, cwd=ROOT, text=True, stdout=None if args.verbose else subprocess.PIPE,
+                              stderr=subprocess.PIPE, timeout=args.max_seconds * 3 + 600)
+        wall = time.perf_counter() - t0
+        if proc.returncode != 0:
+            raise RuntimeError(f"imitation_gail.py --generator {generator} failed ({proc.returncode}):\n"
+                               f"{proc.stderr[-4000:]}")
+        with open(out) as f:
+            result = json.load(f)
+    result["process_wall_seconds"] = wall
+    result["command"] = " ".join(["<venv>/bin/python", os.path.relpath(THEIR_SCRIPT, ROOT), *cmd[2:]])
+    return result
+
+
+# ---------------------------------------------------------------------------------------------
+
+
+def _ratio(a, b):
+    return a / b if a is not None and b else None
+
+
+def ratios(ours: list[dict], theirs: list[dict]) -> list[dict]:
+    """ours / theirs for every pair of one-seed runs (times: < 1 = ours faster; steps/s: > 1 = ours faster)."""
+    out = []
+    for o in ours:
+        if o["seeds"] != 1:
+            continue
+        for t in theirs:
+            out.append({
+                "ours": o["method"], "theirs": t["algorithm"],
+                "time_to_threshold": _ratio(o["time_to_threshold_seconds"], t["time_to_threshold_seconds"]),
+                "time_to_threshold_with_compile": _ratio(o["time_to_threshold_with_compile_seconds"],
+                                                         t["time_to_threshold_seconds"]),
+                "steps_to_threshold": _ratio(o["steps_to_threshold"], t["steps_to_threshold"]),
+                "env_steps_per_second": _ratio(o["env_steps_per_second"], t["env_steps_per_second"]),
+            })
+    return out
+
+
+def _fmt(x, spec):
+    return "never" if x is None else format(x, spec)
+
+
+def summary_lines(ours: list[dict], theirs: list[dict]) -> list[str]:
+    lines = [f"{'run':34s} {'steps/s':>9s} {'to 90% (s)':>10s} {'+compile':>9s} {'steps to 90%':>12s} {'final':>7s}"]
+    for r in ours + theirs:
+        name = (f"ours {r['method']}" + (f" x{r['seeds']} vmapped" if r["seeds"] > 1 else "")
+                if r["side"] == "ours" else r["algorithm"])
+        if r.get("seeds", 1) > 1:
+            lines.append(f"{name:34s} {_fmt(r['env_steps_per_second'], '9.0f')} "
+                         f"{_fmt(r['time_to_threshold_all_seeds_seconds'], '10.1f')} (all seeds; "
+                         f"{r['seeds_reaching_threshold']}/{r['seeds']} reached)")
+            continue
+        with_compile = _fmt(r.get("time_to_threshold_with_compile_seconds"), "9.1f") if r["side"] == "ours" else ""
+        lines.append(f"{name:34s} {_fmt(r['env_steps_per_second'], '9.0f')} "
+                     f"{_fmt(r['time_to_threshold_seconds'], '10.1f')} {with_compile:>9s} "
+                     f"{_fmt(r['steps_to_threshold'], '12d')} {_fmt(r['final_return'], '7.1f')}")
+    return lines
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--sides", nargs="+", choices=["ours", "theirs"], default=["ours", "theirs"])
+    parser.add_argument("--methods", nargs="+", default=["gail", "gail+simile"], help="our methods")
+    parser.add_argument("--generators", nargs="+", choices=["ppo", "trpo"], default=["ppo", "trpo"],
+                        help="generators of imitation's GAIL")
+    parser.add_argument("--demo-split", choices=["all", "train"], default="all",
+                        help="all K=10 trajectories, or the 7 of data.train_test_split (what `simile-jax train` uses)")
+    parser.add_argument("--iterations", type=int, default=None, help="our iterations (default: the task's, 50)")
+    parser.add_argument("--eval-every", type=int, default=1, help="our iterations between evaluations")
+    parser.add_argument("--eval-episodes", type=int, default=16)
+    parser.add_argument("--fraction", type=float, default=0.9)
+    parser.add_argument("--max-seconds", type=float, default=600.0, help="cap on each run's training seconds")
+    parser.add_argument("--their-max-steps", type=int, default=1_000_000,
+                        help="cap on their training env steps (default 1M, imitation's train_adversarial default)")
+    parser.add_argument("--stop-at-threshold", action="store_true",
+                        help="end each run at its first evaluation at 90%% (final return is then that one)")
+    parser.add_argument("--their-num-envs", type=int, default=8)
+    parser.add_argument("--their-eval-every-steps", type=int, default=5000)
+    parser.add_argument("--their-threads", type=int, default=1, help="torch threads (0: torch's default)")
+    parser.add_argument("--vmap-seeds", type=int, default=0, help="also run N seeds vmapped per method (0: no)")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--venv", default=VENV_DEFAULT)
+    parser.add_argument("--quick", action="store_true", help="smoke run: 2 iterations / 10,000 steps")
+    parser.add_argument("--verbose", action="store_true")
+    parser.add_argument("--out", default=None)
+    args = parser.parse_args(argv)
+
+    from simile_jax import methods
+
+    defaults = methods.TASK_DEFAULTS[TASK]
+    if args.quick:
+        args.iterations = args.iterations or 2
+        args.their_max_steps = min(args.their_max_steps, 10_000)
+        args.max_seconds = min(args.max_seconds, 60.0)
+    args.iterations = args.iterations or defaults.num_iterations
+    out = args.out or ("/tmp/vs_imitation_quick.json" if args.quick else
+                       os.path.join(HERE, "results", "vs_imitation_cpu.json"))
+
+    demos, indices = load_demos(args.demo_split)
+    python = theirs_versions = None
+    if "theirs" in args.sides:
+        python = ensure_venv(args.venv)
+        theirs_versions = venv_versions(python)
+    ours, theirs = [], []
+    settings = {"task": TASK, "demo_split": args.demo_split, "demo_indices": indices, "fraction": args.fraction,
+                "seed": args.seed, "quick": args.quick, "max_seconds": args.max_seconds,
+                "our_iterations": args.iterations, "our_eval_every": args.eval_every,
+                "eval_episodes": args.eval_episodes, "their_max_steps": args.their_max_steps,
+                "their_num_envs": args.their_num_envs, "their_eval_every_steps": args.their_eval_every_steps,
+                "their_torch_threads": args.their_threads, "stop_at_threshold": args.stop_at_threshold,
+                "venv": args.venv}
+
+    def save():
+        write_results(out, {"ours": ours, "theirs": theirs, "ratios_ours_over_theirs": ratios(ours, theirs)},
+                      settings=settings, versions_imitation_side=theirs_versions,
+                      note="smoke run (--quick): not a measurement" if args.quick else None)
+
+    if "ours" in args.sides:
+        for method in args.methods:
+            print(f"ours: {method}", flush=True)
+            ours.append(run_ours(method, demos, args))
+            save()
+            if args.vmap_seeds > 1:
+                print(f"ours: {method}, {args.vmap_seeds} seeds vmapped", flush=True)
+                ours.append(run_ours(method, demos, args, seeds=args.vmap_seeds))
+                save()
+    if "theirs" in args.sides:
+        for generator in args.generators:
+            print(f"theirs: imitation GAIL + {generator.upper()}", flush=True)
+            theirs.append(run_theirs(python, generator, indices, args))
+            save()
+    save()
+    print("\n".join(summary_lines(ours, theirs)))
+    for r in ratios(ours, theirs):
+        print(f"ours {r['ours']} / {r['theirs']}: time to 90% {_fmt(r['time_to_threshold'], '.3f')} "
+              f"(with compile {_fmt(r['time_to_threshold_with_compile'], '.3f')}), env steps/s "
+              f"{_fmt(r['env_steps_per_second'], '.2f')}")
+    print(f"wrote {out}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,108 @@
+"""Pure helpers of benchmarks/vs_imitation.py and benchmarks/imitation_gail.py (no venv, no torch)."""
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from benchmarks import imitation_gail, vs_imitation  # noqa: E402
+from simile_jax import assets, data, methods, train  # noqa: E402
+
+
+def test_demo_arrays_match_the_project_loader():
+    path = assets.demos_path("cartpole")
+    raw = imitation_gail.read_demo_file(str(path))
+    demos = data.load_demos(path)
+    assert raw["metadata"]["expert_score_mean"] == demos.metadata["expert_score_mean"]
+    trajs = imitation_gail.demo_arrays(raw)
+    assert len(trajs) == demos.num_trajectories == 10
+    for k, t in enumerate(trajs):
+        n = int(demos.lengths[k])
+        assert t["obs"].shape == (n + 1, demos.obs.shape[-1]) and t["acts"].shape == (n,)
+        np.testing.assert_array_equal(t["obs"][:n], np.asarray(demos.obs)[k, :n])
+        np.testing.assert_array_equal(t["obs"][n], t["obs"][n - 1])  # the unstored final observation
+        np.testing.assert_array_equal(t["acts"], np.asarray(demos.actions)[k, :n])
+        assert t["terminal"] is True
+    train_idx, _ = data.split_indices(demos.num_trajectories)
+    subset = imitation_gail.demo_arrays(raw, train_idx)
+    assert len(subset) == len(train_idx)
+    np.testing.assert_array_equal(subset[1]["obs"], trajs[int(train_idx[1])]["obs"])
+
+
+def test_demo_arrays_respect_lengths():
+    raw = {"obs": np.arange(2 * 4 * 1, dtype=np.float32).reshape(2, 4, 1), "actions": np.ones((2, 4), np.int32),
+           "lengths": np.array([4, 2])}
+    short = imitation_gail.demo_arrays(raw)[1]
+    np.testing.assert_array_equal(short["obs"][:, 0], [4, 5, 5])
+    assert short["acts"].shape == (2,)
+    with pytest.raises(ValueError, match="length 0"):
+        imitation_gail.demo_arrays({**raw, "lengths": np.array([4, 0])})
+
+
+def test_read_demo_file_rejects_a_non_demo_file(tmp_path):
+    bad = tmp_path / "x.npz"
+    np.savez(bad, obs=np.zeros(3))
+    with pytest.raises(ValueError, match="lacks"):
+        imitation_gail.read_demo_file(str(bad))
+
+
+def test_first_crossing():
+    returns = [20.0, 150.0, 182.0, 182.088, 199.0]  # threshold 20 + 0.9 * 180 = 182
+    steps, secs = [5000, 10000, 15000, 20000, 25000], [1.0, 2.0, 3.0, 4.0, 5.0]
+    c = imitation_gail.first_crossing(returns, steps, secs, expert_score=200.0, random_score=20.0)
+    assert c == {"evaluation": 2, "env_steps": 15000, "seconds": 3.0, "return": 182.0}
+    assert imitation_gail.first_crossing(returns[:2], steps[:2], secs[:2], 200.0, 20.0) is None
+    assert imitation_gail.first_crossing([], [], [], 200.0, 20.0) is None
+    with pytest.raises(ValueError, match="lengths differ"):
+        imitation_gail.first_crossing(returns, steps[:2], secs, 200.0, 20.0)
+
+
+def test_first_crossing_agrees_with_train():
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        returns = rng.uniform(0, 200, size=8)
+        its = np.arange(1, 9)
+        ours = int(train.iterations_to_fraction(returns, its, 0.9, 200.0, 20.9))
+        c = imitation_gail.first_crossing(returns, its, its, 200.0, 20.9, 0.9)
+        assert ours == (-1 if c is None else c["env_steps"])
+
+
+def test_trpo_settings_follow_our_config():
+    cfg, task = train.TrainConfig(), methods.TASK_DEFAULTS["cartpole"]
+    s = imitation_gail.settings_for("trpo", num_envs=8)
+    kw = s["rl_kwargs"]
+    assert s["steps_per_round"] == task.num_envs * task.rollout_length
+    assert (kw["gamma"], kw["gae_lambda"], kw["target_kl"], kw["cg_damping"]) == (
+        cfg.gamma, cfg.gae_lambda, cfg.max_kl, cfg.cg_damping)
+    assert (kw["cg_max_steps"], kw["line_search_max_iter"], kw["n_critic_updates"]) == (
+        cfg.cg_iters, cfg.backtrack_iters, cfg.value_epochs)
+    assert kw["batch_size"] * cfg.value_minibatches == s["steps_per_round"]
+    assert kw["learning_rate"] == cfg.value_lr
+    assert s["gail_kwargs"]["n_disc_updates_per_round"] == cfg.classifier_steps
+    assert s["disc_optimizer"]["lr"] == cfg.classifier_lr
+    assert s["disc_optimizer"]["weight_decay"] == cfg.classifier_weight_decay
+    assert s["discriminator"]["hid_sizes"] == [cfg.hidden_size] * 2
+    with pytest.raises(ValueError, match="unknown generator"):
+        imitation_gail.settings_for("sac", 8)
+
+
+def test_ratios_and_summary():
+    ours = [{"side": "ours", "method": "gail", "seeds": 1, "time_to_threshold_seconds": 5.0,
+             "time_to_threshold_with_compile_seconds": 15.0, "steps_to_threshold": 50000,
+             "env_steps_per_second": 20000.0, "final_return": 200.0},
+            {"side": "ours", "method": "gail", "seeds": 4, "env_steps_per_second": 60000.0,
+             "time_to_threshold_all_seeds_seconds": None, "seeds_reaching_threshold": 3}]
+    theirs = [{"side": "imitation", "algorithm": "imitation GAIL + TRPO", "time_to_threshold_seconds": 20.0,
+               "steps_to_threshold": 100000, "env_steps_per_second": 5000.0, "final_return": 190.0},
+              {"side": "imitation", "algorithm": "imitation GAIL + PPO", "time_to_threshold_seconds": None,
+               "steps_to_threshold": None, "env_steps_per_second": 2000.0, "final_return": 100.0}]
+    r = vs_imitation.ratios(ours, theirs)
+    assert len(r) == 2  # the vmapped run has no like-for-like partner
+    assert r[0] == {"ours": "gail", "theirs": "imitation GAIL + TRPO", "time_to_threshold": 0.25,
+                    "time_to_threshold_with_compile": 0.75, "steps_to_threshold": 0.5, "env_steps_per_second": 4.0}
+    assert r[1]["time_to_threshold"] is None and r[1]["env_steps_per_second"] == 10.0
+    lines = vs_imitation.summary_lines(ours, theirs)
+    assert len(lines) == 5 and "never" in lines[4] and "3/4 reached" in lines[2]
