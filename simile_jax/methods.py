@@ -34,11 +34,15 @@ class TaskDefaults(NamedTuple):
     rollout_length: int  # T
     num_iterations: int  # imitation iterations
     expert_iterations: int  # TRPO iterations of the expert on the true reward
+    # Discriminator / reward-net Adam learning rate. Acrobot's 1e-4 comes from a sweep on 3 seeds
+    # (experiments/results/acrobot_sweep_classifier_lr*): at 1e-3 GAIL+SIMILE rose to 0.96 of the
+    # expert by iteration 50, then drifted to 0.88; at 1e-4 it ended at 0.98, GAIL at 0.99.
+    classifier_lr: float = 1e-3
 
 
 TASK_DEFAULTS: dict[str, TaskDefaults] = {
     "cartpole": TaskDefaults(10, "positive", 100, 50, 50, 60),
-    "acrobot": TaskDefaults(10, "negative", 100, 50, 150, 100),
+    "acrobot": TaskDefaults(10, "negative", 100, 50, 150, 100, classifier_lr=1e-4),
     "mountaincar": TaskDefaults(10, "negative", 100, 50, 150, 150),
     "ant": TaskDefaults(25, "positive", 4096, 50, 500, 500),
     "halfcheetah": TaskDefaults(25, "positive", 4096, 50, 500, 500),

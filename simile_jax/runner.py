@@ -61,7 +61,8 @@ def config_for(task: str, method: str, env, demos, **overrides) -> train.TrainCo
     """The TrainConfig of `method` on `task` with the task's defaults and `overrides`."""
     defaults = methods.TASK_DEFAULTS[task]
     fields = dict(num_envs=defaults.num_envs, rollout_length=defaults.rollout_length,
-                  num_iterations=defaults.num_iterations, reward_form=defaults.reward_form)
+                  num_iterations=defaults.num_iterations, reward_form=defaults.reward_form,
+                  classifier_lr=defaults.classifier_lr)
     fields.update(methods.method_switches(method))
     if demos is not None:
         fields["expert_score"] = float(demos.metadata["expert_score_mean"])
@@ -106,7 +107,7 @@ def _check_finite(metrics: dict, first_iteration: int, checkpoint_dir, last_save
 
 def run_training(config: train.TrainConfig, env, demos, seeds: int, seed: int = 0, log=print,
                  chunk_evals: int = 1, checkpoint_dir=None, checkpoint_every: int = 1, max_to_keep: int = 2,
-                 resume: bool = False):
+                 resume: bool = False, devices=None):
     """Trains `seeds` seeds vmapped in one program; returns `(state, metrics)` as numpy, leading axis [S].
 
     The run goes in chunks of `chunk_evals` evaluation blocks (`config.eval_every` iterations each),
@@ -116,6 +117,12 @@ def run_training(config: train.TrainConfig, env, demos, seeds: int, seed: int = 
     equals an uninterrupted run's bitwise (same program, same chunks). Without `resume`, a
     `checkpoint_dir` that holds checkpoints is refused (FileExistsError). A chunk whose state turns
     non-finite raises `NonFiniteError`; it is not saved.
+
+    `devices` (`train.make_mesh`: None for all visible, an int N for the first N, a list of devices
+    or a `Mesh`): the env batch of every seed is sharded over them, one program for one device or
+    many (`docs/devices.md`); the state's rollout leaves `[S, B, ...]` are split along B, everything
+    else replicated, and the metrics come back replicated. ValueError if `config.num_envs` is not a
+    multiple of the number of devices, or more devices are asked for than are visible.
     """
     chunk_iterations = config.eval_every * chunk_evals
     if checkpoint_every < 1:
@@ -123,10 +130,14 @@ def run_training(config: train.TrainConfig, env, demos, seeds: int, seed: int = 
     if config.num_iterations % chunk_iterations:
         raise ValueError(f"num_iterations ({config.num_iterations}) must be a multiple of eval_every * chunk_evals "
                          f"({chunk_iterations})")
-    trainer = train.make_trainer(config, env, demos)
+    mesh = train.make_mesh(devices)
+    trainer = train.make_trainer(config, env, demos, mesh)
     keys = jax.random.split(jax.random.key(seed), seeds)
-    init = jax.jit(jax.vmap(trainer.init))
-    run = jax.jit(jax.vmap(lambda s: trainer.run(s, chunk_evals)))
+    shardings = train.state_shardings(jax.eval_shape(jax.vmap(trainer.init), keys), mesh, env_axis=1)
+    replicated = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec())
+    init = jax.jit(jax.vmap(trainer.init), in_shardings=replicated, out_shardings=shardings)
+    run = jax.jit(jax.vmap(lambda s: trainer.run(s, chunk_evals)), in_shardings=(shardings,),
+                  out_shardings=(shardings, replicated))
     info = run_info(config, env, demos, seeds, seed, chunk_iterations)
     ckpt = None
     if checkpoint_dir is not None:
@@ -144,6 +155,7 @@ def run_training(config: train.TrainConfig, env, demos, seeds: int, seed: int = 
     try:
         if resume:
             done, state, restored, _ = ckpt.restore(state, info)
+            state = jax.device_put(state, shardings)
             if done % chunk_iterations or done > config.num_iterations:
                 raise checkpoint.CheckpointError(f"{checkpoint_dir / str(done)} is at iteration {done}, not a chunk "
                                                  f"boundary of this run")
@@ -262,14 +274,14 @@ def plot_curve(out: Path, metrics: dict, title: str, expert_score: float | None 
 
 def train_imitation(task: str, method: str, env, demos, seeds: int, out: Path | None, seed: int = 0,
                     log=print, checkpoint_dir=None, checkpoint_every: int = 1, resume: bool = False,
-                    **overrides) -> dict:
+                    devices=None, **overrides) -> dict:
     """Runs one method (GAIL or IRL family) on `task` from `demos`; returns the summary dict.
-    `checkpoint_dir`, `checkpoint_every`, `resume`: see `run_training`."""
+    `checkpoint_dir`, `checkpoint_every`, `resume`, `devices`: see `run_training`."""
     train_demos, _ = data.train_test_split(demos)
     config = config_for(task, method, env, demos, **overrides)
     t0 = time.time()
     _, metrics = run_training(config, env, train_demos, seeds, seed, log, checkpoint_dir=checkpoint_dir,
-                              checkpoint_every=checkpoint_every, resume=resume)
+                              checkpoint_every=checkpoint_every, resume=resume, devices=devices)
     elapsed = time.time() - t0
     final = np.asarray(metrics["eval"]["eval/return_mean"])[:, -1]
     summary = {"task": task, "method": method, "seeds": seeds, "final_return": _stats(final),
@@ -280,7 +292,7 @@ def train_imitation(task: str, method: str, env, demos, seeds: int, out: Path | 
                "seconds_per_iteration": _steady_seconds_per_iteration(metrics["chunk_seconds"], config),
                "config": {k: (v if isinstance(v, (str, int, float, bool)) else float(v))
                           for k, v in vars(config).items()},
-               "environment": environment_info()}
+               "environment": environment_info(), "devices": int(train.make_mesh(devices).devices.size)}
     if out is not None:
         write_metrics(out, metrics)
         plot_curve(out, metrics, f"{method} on {task}", config.expert_score)
