@@ -9,6 +9,11 @@ Compile time of the first call is reported apart; the steady state is the median
 sampled from a randomly initialised policy: their content does not change the cost. Env steps/s
 = num_envs * rollout_length / seconds per iteration; compare it with env_throughput.py's raw
 figure at the same batch.
+
+`--devices N` runs the sharded path of docs/devices.md (the env batch over a mesh of the first N
+devices, as `simile-jax train` does; results to ..._devicesN.json); without it, the plain
+unsharded program. `--devices 1` against no option measures the sharded path's overhead on one
+device.
 """
 
 from __future__ import annotations
@@ -42,13 +47,19 @@ def peak_memory_bytes():
 
 
 def bench(env, demos, method: str, num_envs: int, rollout_length: int, iterations: int, repeats: int,
-          hidden_size: int) -> dict:
+          hidden_size: int, devices: int | None = None) -> dict:
     switches = RL_METHODS.get(method) or methods.method_switches(method)
     config = train.TrainConfig(num_envs=num_envs, rollout_length=rollout_length, num_iterations=iterations,
                                eval_every=iterations, hidden_size=hidden_size, **switches)
-    trainer = train.make_trainer(config, env, demos if switches["method"] != "rl" else None)
+    mesh = None if devices is None else train.make_mesh(devices)  # --devices: the sharded path
+    trainer = train.make_trainer(config, env, demos if switches["method"] != "rl" else None, mesh=mesh)
     state = jax.jit(trainer.init)(jax.random.key(0))
     run_iterations = jax.jit(lambda s: jax.lax.scan(lambda c, _: trainer.iteration(c), s, None, iterations))
+    if mesh is not None:
+        shardings = train.state_shardings(state, mesh)
+        state = jax.device_put(state, shardings)
+        replicated = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec())
+        run_iterations = jax.jit(run_iterations, in_shardings=(shardings,), out_shardings=(shardings, replicated))
     t0 = time.perf_counter()
     compiled = run_iterations.lower(state).compile()
     compile_s = time.perf_counter() - t0
@@ -63,7 +74,7 @@ def bench(env, demos, method: str, num_envs: int, rollout_length: int, iteration
             "hidden_size": hidden_size, "compile_seconds": compile_s, "seconds_per_iteration": per_iteration,
             "env_steps_per_second": num_envs * rollout_length / per_iteration,
             "samples_seconds": samples, "iterations_per_sample": iterations,
-            "peak_memory_bytes": peak_memory_bytes()}
+            "peak_memory_bytes": peak_memory_bytes(), "devices": devices}
 
 
 def main():
@@ -77,8 +88,11 @@ def main():
     parser.add_argument("--iterations", type=int, default=3, help="iterations per timed sample")
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--out", default=None)
+    parser.add_argument("--devices", type=int, default=None,
+                        help="shard the env batch over the first N devices (default: the unsharded program)")
     args = parser.parse_args()
-    out = args.out or f"benchmarks/results/train_throughput_{device_slug()}.json"
+    sharded = "" if args.devices is None else f"_devices{args.devices}"  # keeps the unsharded figures' file
+    out = args.out or f"benchmarks/results/train_throughput_{device_slug()}{sharded}.json"
     results = []
     for task in args.tasks:
         env = envs.make(task)
@@ -86,7 +100,7 @@ def main():
         for num_envs in args.num_envs:
             for method in args.methods:
                 r = bench(env, demos, method, num_envs, args.rollout_length, args.iterations, args.repeats,
-                          args.hidden_size)
+                          args.hidden_size, args.devices)
                 results.append(r)
                 print(f"{task:12s} {method:14s} B={num_envs:6d} T={args.rollout_length}: "
                       f"{r['seconds_per_iteration'] * 1e3:9.1f} ms/iter  {r['env_steps_per_second']:12.0f} steps/s  "

@@ -13,6 +13,9 @@ turns NaN or infinite stops with one line and status 1, its last good checkpoint
 `train` and `expert` save the whole training state under OUT/checkpoints/ after every chunk
 (`--checkpoint-every N` chunks, 0: never; the last two kept); `--resume` continues a killed run in
 its output folder from the latest intact checkpoint, bitwise as if it had not stopped.
+
+`train` and `expert` shard the env batch over `--devices N` devices (default: every visible one;
+`docs/devices.md`); the number of envs must be a multiple of N.
 """
 
 from __future__ import annotations
@@ -76,6 +79,7 @@ def _build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--eval-episodes", type=_positive_int, default=100)
     _checkpoint_options(p)
+    _devices_option(p)
 
     p = sub.add_parser("eval", help="true return of a saved policy")
     p.add_argument("--policy", required=True)
@@ -111,6 +115,7 @@ def _build_parser() -> argparse.ArgumentParser:
     p.add_argument("--eval-episodes", type=_positive_int, default=None, help="episodes per evaluation")
     p.add_argument("--overwrite", action="store_true")
     _checkpoint_options(p)
+    _devices_option(p)
 
     p = sub.add_parser("reproduce", help="run the grid of Table 1 (tasks x methods x seeds) into one results folder")
     p.add_argument("--out", default="results", help="results folder; run again to resume where it stopped")
@@ -131,6 +136,24 @@ def _build_parser() -> argparse.ArgumentParser:
     p.add_argument("results", help="results folder of `simile-jax reproduce`")
     p.add_argument("--out", default=None, help="markdown file (default RESULTS/REPORT.md)")
     return parser
+
+
+def _devices_option(p) -> None:
+    p.add_argument("--devices", type=_positive_int, default=None,
+                   help="shard the env batch over the first N visible devices (default: all of them)")
+
+
+def _check_devices(args, num_envs: int):
+    """The mesh of `--devices` (all visible by default); UsageError if N exceeds the visible devices or
+    does not divide `num_envs`, before anything is written."""
+    from simile_jax import train
+
+    try:
+        mesh = train.make_mesh(args.devices)
+        train.check_num_envs(num_envs, mesh)
+    except ValueError as err:
+        raise UsageError(f"--devices: {err}") from None
+    return mesh
 
 
 def _checkpoint_options(p) -> None:
@@ -180,12 +203,13 @@ def cmd_expert(args) -> None:
     config = train.TrainConfig(method="rl", policy=args.policy, num_envs=args.num_envs or defaults.num_envs,
                                rollout_length=defaults.rollout_length, num_iterations=iterations,
                                eval_every=eval_every)
+    mesh = _check_devices(args, config.num_envs)
     directory = _checkpoint_dir(args, out, "an expert")
     print(f"expert: TRPO on the true reward of {args.env}, {iterations} iterations of "
           f"{config.num_envs} x {config.rollout_length} steps")
     t0 = time.time()
     state, _ = runner.run_training(config, train_env, None, seeds=1, seed=args.seed, checkpoint_dir=directory,
-                                   checkpoint_every=args.checkpoint_every or 1, resume=args.resume)
+                                   checkpoint_every=args.checkpoint_every or 1, resume=args.resume, devices=mesh)
     state = jax.tree.map(lambda x: x[0], state)
     policy = networks.make_policy(args.policy, eval_env.observation_size, eval_env.action_size, eval_env.discrete,
                                   config.hidden_size)
@@ -295,15 +319,18 @@ def cmd_train(args) -> None:
     if method.startswith("bc"):
         if args.resume:
             raise UsageError("--resume: bc trains in one program and writes no checkpoints")
+        if args.devices is not None:
+            raise UsageError("--devices: bc trains on one device; the option is for gail and irl")
         summary = runner.train_bc(args.env, env, demos, args.seeds, runner.prepare_output(out, args.overwrite),
                                   simile=method == "bc+simile", seed=args.seed)
     else:
+        mesh = _check_devices(args, args.num_envs or methods.TASK_DEFAULTS[args.env].num_envs)
         directory = _checkpoint_dir(args, out, "a training run")
         if not args.resume:
             runner.prepare_output(out, args.overwrite)
         summary = runner.train_imitation(args.env, method, env, demos, args.seeds, out, seed=args.seed,
                                          checkpoint_dir=directory, checkpoint_every=args.checkpoint_every or 1,
-                                         resume=args.resume, num_iterations=args.iterations,
+                                         resume=args.resume, devices=mesh, num_iterations=args.iterations,
                                          num_envs=args.num_envs, rollout_length=args.rollout_length,
                                          hidden_size=args.hidden_size, eval_every=args.eval_every,
                                          eval_episodes=args.eval_episodes)

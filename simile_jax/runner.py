@@ -108,7 +108,8 @@ def _check_finite(metrics: dict, first_iteration: int, checkpoint_dir, last_save
 def run_training(config: train.TrainConfig, env, demos, seeds: int, seed: int = 0, log=print,
                  chunk_evals: int = 1, checkpoint_dir=None, checkpoint_every: int = 1, max_to_keep: int = 2,
                  resume: bool = False, devices=None):
-    """Trains `seeds` seeds vmapped in one program; returns `(state, metrics)` as numpy, leading axis [S].
+    """Trains `seeds` seeds vmapped in one program; returns `(state, metrics)`, leading axis [S]: the
+    metrics as numpy, the state as jax arrays on the devices (laid out as described below).
 
     The run goes in chunks of `chunk_evals` evaluation blocks (`config.eval_every` iterations each),
     logging after each. With `checkpoint_dir`, the whole state and the metrics so far are saved
@@ -140,6 +141,9 @@ def run_training(config: train.TrainConfig, env, demos, seeds: int, seed: int = 
                   out_shardings=(shardings, replicated))
     info = run_info(config, env, demos, seeds, seed, chunk_iterations)
     ckpt = None
+    if checkpoint_dir is not None and jax.process_count() > 1:
+        raise ValueError("checkpoints are written from one host: pass checkpoint_dir=None (--checkpoint-every 0) "
+                         "under jax.distributed (docs/devices.md)")
     if checkpoint_dir is not None:
         checkpoint_dir = Path(checkpoint_dir)
         if resume and not checkpoint.steps_in(checkpoint_dir):

@@ -11,6 +11,11 @@
 `make_train(config, env, demos)` wraps them as one pure `train(key) -> (state, metrics)`, so
 `jax.jit(jax.vmap(train))(keys)` runs many seeds in one program.
 
+Devices (`docs/devices.md`): with `mesh=make_mesh(devices)`, both shard the env batch B of the
+rollout state over the mesh's `"envs"` axis (`with_sharding_constraint`; the program is the same
+for one device or many, and XLA inserts the cross-device reductions of every mean over the batch);
+`state_shardings` / `shard_state` give the per-leaf layout of a `TrainState` for `jit` boundaries.
+
 Methods (`config.method`): `"rl"` trains on the environment's true reward (experts); `"gail"` and
 `"irl"` on the learned signal of `classifier.py`. SIMILE is a set of switches:
 `policy="lstm"`, `classifier="lstm"`, `fusion="adaboost"` (see `methods.py`).
@@ -153,10 +158,94 @@ class Trainer(flax.struct.PyTreeNode):
     evaluate: Any = flax.struct.field(pytree_node=False)
 
 
-def make_trainer(config: TrainConfig, env, demos=None) -> Trainer:
-    """Builds the pure functions of a run of `config` on `env`, imitating `demos` unless method is "rl"."""
+ENV_AXIS = "envs"  # the mesh axis the env batch B is sharded over
+
+
+def make_mesh(devices=None) -> jax.sharding.Mesh:
+    """The 1-D mesh (axis `"envs"`) that the env batch is sharded over.
+
+    `devices`: None for every visible device (`jax.devices()`: under `jax.distributed`, every
+    host's), an int N for the first N of them, a sequence of `jax.Device`, or a ready `Mesh` with an
+    `"envs"` axis (returned as is; its other axes, if any, replicate). ValueError if N is not
+    between 1 and the number of visible devices.
+    """
+    if isinstance(devices, jax.sharding.Mesh):
+        if ENV_AXIS not in devices.axis_names:
+            raise ValueError(f"the mesh must have an {ENV_AXIS!r} axis; it has {devices.axis_names}")
+        return devices
+    visible = jax.devices()
+    if devices is None:
+        chosen = visible
+    elif isinstance(devices, (int, np.integer)) and not isinstance(devices, bool):
+        n = int(devices)
+        if n < 1:
+            raise ValueError(f"the number of devices must be >= 1, got {n}")
+        if n > len(visible):
+            raise ValueError(f"{n} devices asked for, but {len(visible)} {visible[0].platform} device"
+                             f"{'s are' if len(visible) > 1 else ' is'} visible")
+        chosen = visible[:n]
+    else:
+        chosen = list(devices)
+        if not chosen:
+            raise ValueError("an empty list of devices")
+    return jax.sharding.Mesh(np.array(chosen), (ENV_AXIS,))
+
+
+def check_num_envs(num_envs: int, mesh: jax.sharding.Mesh) -> None:
+    """ValueError unless `num_envs` is a multiple of the mesh's `"envs"` size (the devices sharing the batch)."""
+    n = mesh.shape[ENV_AXIS]
+    if num_envs % n:
+        raise ValueError(f"num_envs ({num_envs}) must be a multiple of the number of devices ({n}) the env batch "
+                         f"is sharded over; choose num_envs or the devices (--devices) to fit")
+
+
+def state_shardings(state, mesh: jax.sharding.Mesh, env_axis: int = 0):
+    """A `NamedSharding` for every leaf of `state` (a `TrainState`, or `jax.eval_shape` of one).
+
+    The leaves of `state.rollout_state` (env states, policy carries, previous actions, reset flags:
+    all `[..., B, ...]`) are sharded over the mesh's `"envs"` axis at dimension `env_axis` (0 for
+    one run's state, 1 for a seeds-vmapped `[S, B, ...]` one); every other leaf (parameters,
+    optimiser states, normaliser, classifier state, keys, counters) is replicated. The batch leaves
+    are chosen by where they sit in the `TrainState`, not by their shapes. ValueError if a rollout
+    leaf's dimension `env_axis` is not a multiple of the devices.
+    """
+    replicated = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec())
+    batched = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec(*([None] * env_axis), ENV_AXIS))
+
+    def batch_leaf(x):
+        if len(x.shape) <= env_axis:
+            raise ValueError(f"a rollout-state leaf of shape {x.shape} has no env axis at dimension {env_axis}")
+        check_num_envs(x.shape[env_axis], mesh)
+        return batched
+
+    return jax.tree.map(lambda _: replicated, state).replace(rollout_state=jax.tree.map(batch_leaf,
+                                                                                         state.rollout_state))
+
+
+def shard_state(state, mesh: jax.sharding.Mesh, env_axis: int = 0):
+    """`state` placed by `state_shardings` (`jax.device_put`): rollout leaves split over the devices."""
+    return jax.device_put(state, state_shardings(state, mesh, env_axis))
+
+
+def make_trainer(config: TrainConfig, env, demos=None, mesh: jax.sharding.Mesh | None = None) -> Trainer:
+    """Builds the pure functions of a run of `config` on `env`, imitating `demos` unless method is "rl".
+
+    With `mesh` (`make_mesh`), the rollout state's env axis is constrained to the mesh's `"envs"`
+    axis wherever it is made (`init`, each `iteration`), also under `vmap` over seeds; ValueError if
+    `config.num_envs` is not a multiple of its size. Without, the program carries no sharding.
+    """
     validate_config(config)
     cfg = config
+    if mesh is not None:
+        check_num_envs(cfg.num_envs, mesh)
+        batch_sharding = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec(ENV_AXIS))
+
+    def constrain(rollout_state):
+        """The rollout state `[B, ...]` split over the mesh's devices (no-op without a mesh)."""
+        if mesh is None:
+            return rollout_state
+        return jax.tree.map(lambda x: jax.lax.with_sharding_constraint(x, batch_sharding), rollout_state)
+
     if cfg.method != "rl" and demos is None:
         raise ValueError(f"method {cfg.method!r} needs expert demonstrations")
     policy = networks.make_policy(cfg.policy, env.observation_size, env.action_size, env.discrete, cfg.hidden_size)
@@ -190,7 +279,7 @@ def make_trainer(config: TrainConfig, env, demos=None) -> Trainer:
             value_opt_state=value_opt.init(value_params),
             obs_stats=normalizer.init_stats(env.observation_size),
             classifier_state=learner.init(key_classifier) if learner else (),
-            rollout_state=rollout.init_rollout_state(env, policy, key_env, B),
+            rollout_state=constrain(rollout.init_rollout_state(env, policy, key_env, B)),
             key=key_run,
             iteration=jnp.zeros((), jnp.int32),
         )
@@ -209,9 +298,10 @@ def make_trainer(config: TrainConfig, env, demos=None) -> Trainer:
     def iteration(state: TrainState):
         key, key_rollout, key_expert, key_value = jax.random.split(state.key, 4)
         stats = state.obs_stats
-        start_carry = state.rollout_state.carry
-        rollout_state, traj = rollout.rollout(env, policy, state.policy_params, stats, state.rollout_state,
-                                              key_rollout, T)
+        start_state = constrain(state.rollout_state)
+        start_carry = start_state.carry
+        rollout_state, traj = rollout.rollout(env, policy, state.policy_params, stats, start_state, key_rollout, T)
+        rollout_state = constrain(rollout_state)
         metrics = {}
         if learner is None:
             classifier_state, reward = (), traj.true_reward
@@ -326,14 +416,16 @@ def iterations_to_fraction(eval_return, eval_iteration, fraction, expert_score, 
     return jnp.where(jnp.any(reached), eval_iteration[jnp.argmax(reached)], -1)
 
 
-def make_train(config: TrainConfig, env, demos=None):
+def make_train(config: TrainConfig, env, demos=None, mesh: jax.sharding.Mesh | None = None):
     """A pure `train(key) -> (TrainState, metrics)` running `config.num_iterations` iterations.
+
+    `mesh`: shard the env batch over its devices (see `make_trainer`, `docs/devices.md`).
 
     `metrics["train"]` holds per-iteration arrays `[num_iterations]`, `metrics["eval"]` the
     evaluations `[num_iterations // eval_every]`, and `metrics["convergence"]` the first evaluated
     iteration reaching 90% and 95% of the expert's normalised score (-1 if never).
     """
-    trainer = make_trainer(config, env, demos)
+    trainer = make_trainer(config, env, demos, mesh)
 
     def train(key):
         state, metrics = trainer.run(trainer.init(key), config.num_iterations // config.eval_every)
