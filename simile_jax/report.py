@@ -211,13 +211,17 @@ def spread_table(results) -> str:
             for m, s, std, p in zip((base, simile), pair, stds, papers, strict=True):
                 smaller = ""
                 if m == simile:
-                    ours = "yes" if None not in stds and stds[1] < stds[0] else "no"
-                    theirs = "n/a" if None in papers else ("yes" if papers[1][1] < papers[0][1] else "no")
+                    ours = "n/a" if None in stds else _smaller(stds[1], stds[0])
+                    theirs = "n/a" if None in papers else _smaller(papers[1][1], papers[0][1])
                     smaller = f"{ours} / {theirs}"
                 std_s = f"{std:.2f}" if std is not None else "-"
                 paper_s = f"{p[1]:.2f}" if p else "n/a"
                 lines.append(f"| {t} | {m} | {std_s} | {s['final_return']['std']:.2f} | {paper_s} | {smaller} |")
     return "\n".join(lines)
+
+
+def _smaller(simile: float, base: float) -> str:
+    return "equal" if simile == base else ("yes" if simile < base else "no")
 
 
 def ablation_table(results) -> str | None:
@@ -305,7 +309,8 @@ def write_report(root: Path, out: Path | None = None) -> Path:
               "The paper: SIMILE needs about 5% fewer iterations to converge and costs about 5% more time per "
               "iteration.", "", efficiency_table(results), "",
               "## Testing stability (Section 4.4)", "",
-              "The paper: SIMILE makes the test returns less spread out than the baseline's.", "",
+              "The paper: SIMILE makes the test returns less spread out than the baseline's. A run whose every "
+              "episode fails (or succeeds) equally has no spread at all: read the spread beside Table 1.", "",
               spread_table(results), ""]
     ablation = ablation_table(results)
     parts += ["## SIMILE ablation", ""]
