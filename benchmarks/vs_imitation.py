@@ -187,7 +187,7 @@ def run_ours(method: str, demos, args, seeds: int = 1, log=print) -> dict:
         "caps": {"iterations": config.num_iterations, "max_seconds": args.max_seconds},
         "eval": {"every_iterations": config.eval_every, "every_steps": steps_per_block,
                  "episodes": config.eval_episodes, "deterministic": False},
-        "config": {k: (v if isinstance(v, (str, int, float, bool)) else float(v)) for k, v in vars(config).items()},
+        "config": runner.config_dict(config),
         "curve": curve,
     }
     if seeds == 1:

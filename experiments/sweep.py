@@ -89,8 +89,7 @@ def main(argv=None):
                "expert_score": config.expert_score, "random_score": config.random_score,
                "std_is_over": "seeds (each seed's return is the mean of its eval_episodes episodes)",
                "wall_seconds": time.time() - start, "results": results,
-               "config": {k: (v if isinstance(v, (str, int, float, bool)) else float(v))
-                          for k, v in vars(config).items()},
+               "config": runner.config_dict(config),
                "command": " ".join(["python3"] + sys.argv), "environment": runner.environment_info()}
     (out / "sweep.json").write_text(json.dumps(summary, indent=2))
     for r in results:

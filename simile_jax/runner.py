@@ -71,13 +71,18 @@ def config_for(task: str, method: str, env, demos, **overrides) -> train.TrainCo
     return train.TrainConfig(**fields)
 
 
+def config_dict(config) -> dict:
+    """A config dataclass as JSON-ready values: traced float leaves become Python floats."""
+    return {k: (v if isinstance(v, (str, int, float, bool)) else float(v)) for k, v in vars(config).items()}
+
+
 class NonFiniteError(RuntimeError):
     """The training state turned NaN or infinite; the run stopped before saving it."""
 
 
 def run_info(config: train.TrainConfig, env, demos, seeds: int, seed: int, chunk_iterations: int) -> dict:
     """What a checkpoint must match to be resumed: the config, env, demos (sha256), seeds and chunking."""
-    info = {k: (v if isinstance(v, (str, int, float, bool)) else float(v)) for k, v in vars(config).items()}
+    info = config_dict(config)
     info.update(env=env.name, episode_length=env.episode_length, seeds=seeds, seed=seed,
                 chunk_iterations=chunk_iterations)
     if demos is not None:
@@ -294,8 +299,7 @@ def train_imitation(task: str, method: str, env, demos, seeds: int, out: Path | 
                "normalized_score": _stats(train.normalized_score(final, config.expert_score, config.random_score)),
                "convergence": convergence(metrics, config), "wall_seconds": elapsed,
                "seconds_per_iteration": _steady_seconds_per_iteration(metrics["chunk_seconds"], config),
-               "config": {k: (v if isinstance(v, (str, int, float, bool)) else float(v))
-                          for k, v in vars(config).items()},
+               "config": config_dict(config),
                "environment": environment_info(), "devices": int(train.make_mesh(devices).devices.size)}
     if out is not None:
         write_metrics(out, metrics)
@@ -314,16 +318,16 @@ def train_bc(task: str, env, demos, seeds: int, out: Path | None, simile: bool =
     (_, _), metrics = jax.device_get(jax.jit(jax.vmap(fn))(jax.random.split(jax.random.key(seed), seeds)))
     elapsed = time.time() - t0
     expert_score = float(demos.metadata["expert_score_mean"])
+    random_score = random_score_of(env, demos)  # measured by rollouts when the metadata lacks it
     final = np.asarray(metrics["eval/return_mean"])
     log(f"  bc{'+simile' if simile else ''}: eval return {final.mean():.2f} +- {final.std():.2f} "
         f"over {seeds} seeds ({elapsed:.1f} s)")
     summary = {"task": task, "method": "bc+simile" if simile else "bc", "seeds": seeds,
                "final_return": _stats(final),
                "final_return_episode_std": np.asarray(metrics["eval/return_std"]).reshape(-1).tolist(),
-               "expert_score": expert_score, "random_score": random_score_of(env, demos),
-               "normalized_score": _stats(train.normalized_score(final, expert_score, random_score_of(env, demos))),
-               "config": {k: (v if isinstance(v, (str, int, float, bool)) else float(v))
-                          for k, v in vars(config).items()},
+               "expert_score": expert_score, "random_score": random_score,
+               "normalized_score": _stats(train.normalized_score(final, expert_score, random_score)),
+               "config": config_dict(config),
                "best_test_nll": _stats(metrics["best_test_nll"]), "wall_seconds": elapsed,
                "environment": environment_info()}
     if out is not None:
