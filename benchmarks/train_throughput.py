@@ -19,6 +19,7 @@ device.
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import sys
 import time
@@ -27,7 +28,7 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 import jax  # noqa: E402
 
-from benchmarks.common import device_slug, median_seconds, write_results  # noqa: E402
+from benchmarks.common import command_line, device_slug, median_seconds, write_results  # noqa: E402
 from simile_jax import envs, expert, methods, networks, normalizer, train  # noqa: E402
 
 # TRPO on the true reward, MLP or LSTM policy: the policy's cost alone, without a classifier.
@@ -47,10 +48,11 @@ def peak_memory_bytes():
 
 
 def bench(env, demos, method: str, num_envs: int, rollout_length: int, iterations: int, repeats: int,
-          hidden_size: int, devices: int | None = None) -> dict:
+          hidden_size: int, devices: int | None = None, lstm_unroll: int = 1) -> dict:
     switches = RL_METHODS.get(method) or methods.method_switches(method)
     config = train.TrainConfig(num_envs=num_envs, rollout_length=rollout_length, num_iterations=iterations,
-                               eval_every=iterations, hidden_size=hidden_size, **switches)
+                               eval_every=iterations, hidden_size=hidden_size, lstm_unroll=lstm_unroll,
+                               **switches)
     mesh = None if devices is None else train.make_mesh(devices)  # --devices: the sharded path
     trainer = train.make_trainer(config, env, demos if switches["method"] != "rl" else None, mesh=mesh)
     state = jax.jit(trainer.init)(jax.random.key(0))
@@ -71,7 +73,8 @@ def bench(env, demos, method: str, num_envs: int, rollout_length: int, iteration
     seconds, samples = median_seconds(once, repeats)
     per_iteration = seconds / iterations
     return {"task": env.name, "method": method, "num_envs": num_envs, "rollout_length": rollout_length,
-            "hidden_size": hidden_size, "compile_seconds": compile_s, "seconds_per_iteration": per_iteration,
+            "hidden_size": hidden_size, "lstm_unroll": lstm_unroll, "compile_seconds": compile_s,
+            "seconds_per_iteration": per_iteration,
             "env_steps_per_second": num_envs * rollout_length / per_iteration,
             "samples_seconds": samples, "iterations_per_sample": iterations,
             "peak_memory_bytes": peak_memory_bytes(), "devices": devices}
@@ -85,7 +88,10 @@ def main():
     parser.add_argument("--num-envs", nargs="+", type=int, default=[100])
     parser.add_argument("--rollout-length", type=int, default=50)
     parser.add_argument("--hidden-size", type=int, default=100)
+    parser.add_argument("--lstm-unroll", type=int, default=1, help="TrainConfig.lstm_unroll")
     parser.add_argument("--iterations", type=int, default=3, help="iterations per timed sample")
+    parser.add_argument("--append", action="store_true", help="keep the results already in --out (one row per "
+                        "process gives each row its own peak memory)")
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--out", default=None)
     parser.add_argument("--devices", type=int, default=None,
@@ -94,15 +100,20 @@ def main():
     sharded = "" if args.devices is None else f"_devices{args.devices}"  # keeps the unsharded figures' file
     out = args.out or f"benchmarks/results/train_throughput_{device_slug()}{sharded}.json"
     results = []
+    if args.append and os.path.exists(out):
+        with open(out) as f:
+            results = json.load(f)["results"]
     for task in args.tasks:
         env = envs.make(task)
         demos = random_demos(env)
         for num_envs in args.num_envs:
             for method in args.methods:
                 r = bench(env, demos, method, num_envs, args.rollout_length, args.iterations, args.repeats,
-                          args.hidden_size, args.devices)
+                          args.hidden_size, args.devices, args.lstm_unroll)
+                r["command"] = command_line()  # rows of one file may come from several processes (--append)
                 results.append(r)
-                print(f"{task:12s} {method:14s} B={num_envs:6d} T={args.rollout_length}: "
+                print(f"{task:12s} {method:14s} B={num_envs:6d} T={args.rollout_length} H={args.hidden_size} "
+                      f"unroll={args.lstm_unroll}: "
                       f"{r['seconds_per_iteration'] * 1e3:9.1f} ms/iter  {r['env_steps_per_second']:12.0f} steps/s  "
                       f"compile {r['compile_seconds']:5.1f} s  peak {r['peak_memory_bytes']}", flush=True)
                 write_results(out, results)

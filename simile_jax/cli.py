@@ -127,6 +127,8 @@ def _build_parser() -> argparse.ArgumentParser:
                          help="classic control only, small: minutes on a CPU")
     section.add_argument("--ablation", dest="section", action="store_const", const="ablation",
                          help="SIMILE's parts one at a time")
+    section.add_argument("--hidden", dest="section", action="store_const", const="hidden",
+                         help="partially observed tasks and shifted dynamics (docs/tasks.md)")
     p.set_defaults(section="full")
     p.add_argument("--grid", default=None, help="grid file (default experiments/table1.toml)")
     p.add_argument("--demos-dir", default=None, help="folder of TASK.npz demonstrations (default: the shipped ones)")

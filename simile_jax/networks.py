@@ -82,8 +82,11 @@ def mlp_torso(input_size: int, hidden: tuple[int, ...] = (100, 100)) -> Torso:
     return Torso(init, initial_carry, step, sequence, hidden[-1], False)
 
 
-def lstm_torso(input_size: int, hidden_size: int = 100) -> Torso:
-    """Vanilla LSTM torso with `hidden_size` units; features are the hidden state `h_t`."""
+def lstm_torso(input_size: int, hidden_size: int = 100, unroll: int = 1) -> Torso:
+    """Vanilla LSTM torso with `hidden_size` units; features are the hidden state `h_t`.
+
+    `unroll`: steps per iteration of the `lax.scan` in `sequence` (the same numbers, a different
+    loop: fewer loop iterations cost less on a GPU, more code costs compile time)."""
     h = hidden_size
 
     def init(key):
@@ -118,17 +121,18 @@ def lstm_torso(input_size: int, hidden_size: int = 100) -> Torso:
             x_proj_t, reset_t = inputs
             return _cell(params, carry, x_proj_t, reset_t)
 
-        return jax.lax.scan(body, carry, (x_proj, reset))
+        return jax.lax.scan(body, carry, (x_proj, reset), unroll=unroll)
 
     return Torso(init, initial_carry, step, sequence, h, True)
 
 
-def make_torso(kind: str, input_size: int, hidden_size: int = 100) -> Torso:
-    """`kind="mlp"`: two tanh layers of `hidden_size`; `kind="lstm"`: an LSTM of `hidden_size`."""
+def make_torso(kind: str, input_size: int, hidden_size: int = 100, unroll: int = 1) -> Torso:
+    """`kind="mlp"`: two tanh layers of `hidden_size`; `kind="lstm"`: an LSTM of `hidden_size`
+    (`unroll`: see `lstm_torso`; the MLP ignores it)."""
     if kind == "mlp":
         return mlp_torso(input_size, (hidden_size, hidden_size))
     if kind == "lstm":
-        return lstm_torso(input_size, hidden_size)
+        return lstm_torso(input_size, hidden_size, unroll)
     raise ValueError(f"unknown network kind {kind!r}; expected one of {TORSOS}")
 
 
@@ -190,7 +194,8 @@ class Policy(NamedTuple):
     recurrent: bool
 
 
-def make_policy(kind: str, obs_size: int, action_size: int, discrete: bool, hidden_size: int = 100) -> Policy:
+def make_policy(kind: str, obs_size: int, action_size: int, discrete: bool, hidden_size: int = 100,
+                unroll: int = 1) -> Policy:
     """The paper's policies: `kind="mlp"` (sees `s_t`) or `kind="lstm"` (SIMILE, sees `[s_t, a_{t-1}]`).
 
     Heads: categorical logits `[..., A]` when `discrete`, else a diagonal Gaussian with a
@@ -198,7 +203,7 @@ def make_policy(kind: str, obs_size: int, action_size: int, discrete: bool, hidd
     """
     recurrent = kind == "lstm"
     input_size = obs_size + (action_size if recurrent else 0)
-    torso = make_torso(kind, input_size, hidden_size)
+    torso = make_torso(kind, input_size, hidden_size, unroll)
     dist = distributions.for_action_space(discrete)
 
     def init(key):
@@ -268,9 +273,11 @@ class Classifier(NamedTuple):
     recurrent: bool
 
 
-def make_classifier(kind: str, obs_size: int, action_size: int, discrete: bool, hidden_size: int = 100) -> Classifier:
-    """A classifier over `(s, a)` pairs with an `mlp` or `lstm` torso and a scalar head."""
-    torso = make_torso(kind, obs_size + action_size, hidden_size)
+def make_classifier(kind: str, obs_size: int, action_size: int, discrete: bool, hidden_size: int = 100,
+                    unroll: int = 1) -> Classifier:
+    """A classifier over `(s, a)` pairs with an `mlp` or `lstm` torso and a scalar head (`unroll`:
+    see `lstm_torso`)."""
+    torso = make_torso(kind, obs_size + action_size, hidden_size, unroll)
 
     def init(key):
         key_torso, key_head = jax.random.split(key)

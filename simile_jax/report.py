@@ -241,6 +241,72 @@ def ablation_table(results) -> str | None:
     return "\n".join(lines)
 
 
+HIDDEN_ORDER = ("bc", "bc+simile", "gail", "gail+lstm-policy", "gail+lstm-classifier", "gail+simile-nofusion",
+                "gail+simile", "irl", "irl+lstm-policy", "irl+lstm-classifier", "irl+simile-nofusion", "irl+simile")
+
+
+def confidence_interval(values, level: float = 0.95) -> tuple[float, float]:
+    """`(mean, half-width)` of Student's t interval of the mean of `values` (half-width 0 for one value)."""
+    from scipy import stats
+
+    x = np.asarray(values, np.float64)
+    if x.size < 2:
+        return float(x.mean()), 0.0
+    return float(x.mean()), float(stats.t.ppf(0.5 + level / 2, x.size - 1) * x.std(ddof=1) / np.sqrt(x.size))
+
+
+def _ci(values, digits: int = 3) -> str:
+    mean, half = confidence_interval(values)
+    return f"{mean:.{digits}f} +- {half:.{digits}f}"
+
+
+def _normalized_values(results, task, summary):
+    expert, random = _anchor_scores(results, task)
+    if expert is None or random is None or expert == random:
+        return None
+    return (np.asarray(summary["final_return"]["values"], np.float64) - random) / (expert - random)
+
+
+def hidden_table(results) -> str | None:
+    """Partially observed tasks: normalised score, mean +- half-width of the 95% t interval over seeds;
+    None if no partially observed task ran."""
+    tasks = [t for t in _tasks(results) if t.endswith("-po")]
+    if not tasks:
+        return None
+    lines = ["| method | " + " | ".join(tasks) + " |", "|---|" + "---|" * len(tasks)]
+    for m in HIDDEN_ORDER:
+        if not any((t, m) in results for t in tasks):
+            continue
+        cells = []
+        for t in tasks:
+            s = results.get((t, m))
+            v = _normalized_values(results, t, s) if s else None
+            cells.append(_ci(v) if v is not None else "-")
+        lines.append(f"| {m} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def shifted_table(results) -> str | None:
+    """Final policies on shifted dynamics (`summary["shifted"]`): true return and the return normalised by
+    the expert on the same shift, each mean +- 95% t interval over seeds; None if no run has any."""
+    rows = [(t, m, s) for (t, m), s in sorted(results.items()) if s.get("shifted")]
+    if not rows:
+        return None
+    lines = ["| task | shift | method | return, trained dynamics | return, shifted | expert, shifted | "
+             "normalised, shifted |", "|---|---|---|---|---|---|---|"]
+    order = {m: i for i, m in enumerate(HIDDEN_ORDER)}
+    rows.sort(key=lambda r: (r[0], order.get(r[1], 99)))
+    for t, m, s in rows:
+        for label, shifted in s["shifted"].items():
+            norm = shifted.get("normalized_score")
+            expert = shifted.get("expert_score")
+            lines.append(f"| {t} | {label} | {m} | {_ci(s['final_return']['values'], 2)} | "
+                         f"{_ci(shifted['return']['values'], 2)} | "
+                         f"{'-' if expert is None else f'{expert:.2f}'} | "
+                         f"{'-' if norm is None else _ci(norm['values'])} |")
+    return "\n".join(lines)
+
+
 def plot_curves(results, task: str, path: Path) -> bool:
     """Learning curves of every method run on `task` (mean over seeds, band min-max); False if none."""
     import matplotlib
@@ -315,5 +381,15 @@ def write_report(root: Path, out: Path | None = None) -> Path:
     ablation = ablation_table(results)
     parts += ["## SIMILE ablation", ""]
     parts += ([ablation] if ablation else ["No ablation runs in this folder (`simile-jax reproduce --ablation`)."])
+    hidden, shifted = hidden_table(results), shifted_table(results)
+    if hidden or shifted:
+        parts += ["", "## Hidden information (docs/tasks.md)", ""]
+    if hidden:
+        parts += ["Partially observed tasks (velocities hidden from the learner; the expert saw the full state). "
+                  "Normalised score, mean +- half-width of the 95% Student t interval over seeds.", "", hidden, ""]
+    if shifted:
+        parts += ["Final policies evaluated on dynamics they were not trained on; the expert is the shipped "
+                  "full-state expert on the same shift, and the normalisation uses it with the unshifted random "
+                  "score. Mean +- half-width of the 95% t interval over seeds.", "", shifted, ""]
     out.write_text("\n".join(parts) + "\n")
     return out

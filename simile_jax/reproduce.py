@@ -1,6 +1,6 @@
 """`simile-jax reproduce`: run a declarative grid of tasks x methods x seeds into one results folder.
 
-The grid is a TOML file (default `experiments/table1.toml`, sections `full`, `ablation`, `quick`).
+The grid is a TOML file (default `experiments/table1.toml`, sections `full`, `ablation`, `quick`, `hidden`).
 Each (task, method) is one program with its seeds vmapped; its results go to
 `RESULTS/TASK/METHOD/` (`evaluation.json`, `eval_curve.csv`, `metrics.csv`, a learning curve).
 `RESULTS/index.json` lists every finished run with its config, versions, device and time, and
@@ -20,7 +20,7 @@ from pathlib import Path
 from simile_jax import assets, data, envs, methods, runner
 
 DEFAULT_GRID = Path(__file__).resolve().parent.parent / "experiments" / "table1.toml"
-SECTIONS = ("full", "ablation", "quick")
+SECTIONS = ("full", "ablation", "quick", "hidden")
 
 
 @dataclass(frozen=True)
@@ -32,6 +32,7 @@ class Grid:
     seeds: dict[str, int]
     iterations: dict[str, int] = field(default_factory=dict)
     num_envs: dict[str, int] = field(default_factory=dict)
+    shifts: dict[str, list[dict]] = field(default_factory=dict)  # task -> overrides of shifted evaluations
 
 
 def _family(task: str) -> str:
@@ -55,7 +56,12 @@ def load_grid(path: Path = DEFAULT_GRID, section: str = "full") -> Grid:
     check(tasks, names)
     seeds = spec.get("seeds", 1)
     per_task = {t: int(seeds[_family(t)] if isinstance(seeds, dict) else seeds) for t in tasks}
-    return Grid(tasks, names, per_task, dict(spec.get("iterations", {})), dict(spec.get("num_envs", {})))
+    shifts = {t: [dict(o) for o in spec.get("shifted", {}).get(t, [])] for t in tasks}
+    for t, overrides in shifts.items():
+        for o in overrides:
+            envs.make(t, **o)  # ValueError naming the valid overrides, before anything runs
+    return Grid(tasks, names, per_task, dict(spec.get("iterations", {})), dict(spec.get("num_envs", {})),
+                {t: o for t, o in shifts.items() if o})
 
 
 def check(tasks, names) -> None:
@@ -73,7 +79,7 @@ def select(grid: Grid, tasks=None, names=None, seeds: int | None = None) -> Grid
     tasks, names = tuple(tasks or grid.tasks), tuple(names or grid.methods)
     check(tasks, names)
     per_task = {t: seeds or grid.seeds.get(t, 1) for t in tasks}
-    return Grid(tasks, names, per_task, grid.iterations, grid.num_envs)
+    return Grid(tasks, names, per_task, grid.iterations, grid.num_envs, grid.shifts)
 
 
 def _demos_file(task: str, demos_dir: Path | None) -> Path:
@@ -144,7 +150,8 @@ def reproduce(grid: Grid, root: Path, demos_dir: Path | None = None, seed: int =
             else:
                 summary = runner.train_imitation(task, method, env, demos, seeds, out, seed=seed, log=log,
                                                  num_iterations=grid.iterations.get(task),
-                                                 num_envs=grid.num_envs.get(task))
+                                                 num_envs=grid.num_envs.get(task),
+                                                 shifts=grid.shifts.get(task, ()))
             runs.append({"task": task, "method": method, "seeds": seeds, "path": f"{task}/{method}",
                          "demos": str(demos_files[task]), "finished": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
                          "elapsed_seconds": time.time() - t0, "summary": summary})

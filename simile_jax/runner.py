@@ -19,7 +19,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import simile_jax
-from simile_jax import bc, checkpoint, data, expert, methods, train
+from simile_jax import assets, bc, checkpoint, data, envs, expert, methods, networks, policy_io, rollout, train
 
 
 def environment_info() -> dict:
@@ -281,16 +281,62 @@ def plot_curve(out: Path, metrics: dict, title: str, expert_score: float | None 
     plt.close(fig)
 
 
+def shift_label(overrides: dict) -> str:
+    """`{"link_mass_2": 2.0}` -> `"link_mass_2=2.0"`: the key of a shifted evaluation in a summary."""
+    return ",".join(f"{k}={v}" for k, v in sorted(overrides.items()))
+
+
+def expert_score_on(task: str, overrides: dict, episodes: int = 50, seed: int = 0) -> float | None:
+    """Mean true return of the shipped expert of `task`'s full-state task on `make(task, **overrides)`;
+    None when no expert is shipped for it (the MuJoCo tasks)."""
+    env = envs.full_env(envs.make(task, **overrides))
+    path = assets.expert_path(env.name)
+    if not (path / "policy.json").exists():
+        return None
+    policy, params, stats, _ = policy_io.load_policy(path, task=env.name)
+    returns = jax.jit(lambda k: rollout.evaluate(env, policy, params, stats, k, episodes))(jax.random.key(seed))
+    return float(np.mean(np.asarray(returns)))
+
+
+def evaluate_shifted(task: str, config: train.TrainConfig, state, shifts, episodes: int = 50, seed: int = 0,
+                     log=print) -> dict:
+    """True returns of the final policies of a run (`state` with leading axis [S]) on shifted dynamics.
+
+    `shifts`: a list of override dicts of `envs.make(task, **overrides)` (docs/tasks.md), e.g.
+    `[{"link_mass_2": 2.0}]`. Returns `{label: {"overrides", "return" (stats over seeds of each seed's
+    mean over `episodes` episodes), "expert_score" (the shipped expert on the same shift, or None),
+    "normalized_score" (against that expert and the unshifted random score, or None)}}`.
+    """
+    out = {}
+    for overrides in shifts:
+        env = envs.make(task, **overrides)
+        policy = networks.make_policy(config.policy, env.observation_size, env.action_size, env.discrete,
+                                      config.hidden_size)
+        keys = jax.random.split(jax.random.key(seed), int(jax.tree.leaves(state.iteration)[0].shape[0]))
+        evaluate = jax.vmap(lambda s, k: rollout.evaluate(env, policy, s.policy_params, s.obs_stats, k, episodes))
+        per_seed = np.asarray(jax.jit(evaluate)(state, keys)).mean(axis=1)
+        expert_score = expert_score_on(task, overrides, seed=seed)
+        label = shift_label(overrides)
+        normalized = (None if expert_score is None else
+                      _stats(train.normalized_score(per_seed, expert_score, config.random_score)))
+        out[label] = {"overrides": dict(overrides), "return": _stats(per_seed), "expert_score": expert_score,
+                      "normalized_score": normalized, "episodes": episodes}
+        log(f"  shifted {label}: return {per_seed.mean():.2f} +- {per_seed.std():.2f} over seeds"
+            + ("" if expert_score is None else f" (expert {expert_score:.2f})"))
+    return out
+
+
 def train_imitation(task: str, method: str, env, demos, seeds: int, out: Path | None, seed: int = 0,
                     log=print, checkpoint_dir=None, checkpoint_every: int = 1, resume: bool = False,
-                    devices=None, **overrides) -> dict:
+                    devices=None, shifts=(), **overrides) -> dict:
     """Runs one method (GAIL or IRL family) on `task` from `demos`; returns the summary dict.
-    `checkpoint_dir`, `checkpoint_every`, `resume`, `devices`: see `run_training`."""
+    `checkpoint_dir`, `checkpoint_every`, `resume`, `devices`: see `run_training`. `shifts`: override
+    dicts of shifted dynamics on which the final policies are also evaluated (`evaluate_shifted`)."""
     train_demos, _ = data.train_test_split(demos)
     config = config_for(task, method, env, demos, **overrides)
     t0 = time.time()
-    _, metrics = run_training(config, env, train_demos, seeds, seed, log, checkpoint_dir=checkpoint_dir,
-                              checkpoint_every=checkpoint_every, resume=resume, devices=devices)
+    state, metrics = run_training(config, env, train_demos, seeds, seed, log, checkpoint_dir=checkpoint_dir,
+                                  checkpoint_every=checkpoint_every, resume=resume, devices=devices)
     elapsed = time.time() - t0
     final = np.asarray(metrics["eval"]["eval/return_mean"])[:, -1]
     summary = {"task": task, "method": method, "seeds": seeds, "final_return": _stats(final),
@@ -301,6 +347,8 @@ def train_imitation(task: str, method: str, env, demos, seeds: int, out: Path | 
                "seconds_per_iteration": _steady_seconds_per_iteration(metrics["chunk_seconds"], config),
                "config": config_dict(config),
                "environment": environment_info(), "devices": int(train.make_mesh(devices).devices.size)}
+    if shifts:
+        summary["shifted"] = evaluate_shifted(task, config, state, shifts, seed=seed, log=log)
     if out is not None:
         write_metrics(out, metrics)
         plot_curve(out, metrics, f"{method} on {task}", config.expert_score)

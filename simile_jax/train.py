@@ -57,6 +57,7 @@ class TrainConfig:
     eval_every: int = _static(10)  # iterations between evaluations on the true reward
     eval_episodes: int = _static(16)  # episodes per evaluation
     hidden_size: int = _static(100)  # units per hidden layer (MLP) or LSTM units
+    lstm_unroll: int = _static(1)  # steps per loop iteration of the LSTM's sequence scan (speed only)
     value_epochs: int = _static(5)  # passes of value regression per iteration
     value_minibatches: int = _static(4)  # minibatches per pass
     classifier_steps: int = _static(5)  # optimiser steps of the discriminator / reward net per iteration
@@ -90,6 +91,7 @@ def validate_config(config: TrainConfig) -> None:
     if config.reward_form not in classifier.REWARD_FORMS:
         raise ValueError(f"unknown reward_form {config.reward_form!r}; expected one of {classifier.REWARD_FORMS}")
     for name in ("num_envs", "rollout_length", "num_iterations", "eval_every", "eval_episodes", "hidden_size",
+                 "lstm_unroll",
                  "value_epochs", "value_minibatches", "classifier_steps", "cg_iters", "backtrack_iters"):
         if int(getattr(config, name)) < 1:
             raise ValueError(f"{name} must be >= 1, got {getattr(config, name)}")
@@ -248,7 +250,8 @@ def make_trainer(config: TrainConfig, env, demos=None, mesh: jax.sharding.Mesh |
 
     if cfg.method != "rl" and demos is None:
         raise ValueError(f"method {cfg.method!r} needs expert demonstrations")
-    policy = networks.make_policy(cfg.policy, env.observation_size, env.action_size, env.discrete, cfg.hidden_size)
+    policy = networks.make_policy(cfg.policy, env.observation_size, env.action_size, env.discrete, cfg.hidden_size,
+                                  cfg.lstm_unroll)
     value_net = networks.make_value(env.observation_size, cfg.hidden_size)
     value_opt = optax.adam(cfg.value_lr)
     trpo_config = trpo.TRPOConfig(max_kl=cfg.max_kl, cg_iters=cfg.cg_iters, cg_damping=cfg.cg_damping,
@@ -261,7 +264,7 @@ def make_trainer(config: TrainConfig, env, demos=None, mesh: jax.sharding.Mesh |
     if cfg.method != "rl":
         expert = expert_data(demos, T)
         net = networks.make_classifier(cfg.classifier, env.observation_size, env.action_size, env.discrete,
-                                       cfg.hidden_size)
+                                       cfg.hidden_size, cfg.lstm_unroll)
         if cfg.method == "gail":
             learner = classifier.make_gail(net, T, cfg.classifier_lr, cfg.classifier_steps, cfg.fusion,
                                            cfg.reward_form, cfg.classifier_weight_decay)

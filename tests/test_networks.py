@@ -313,6 +313,19 @@ def test_lstm_torso_sequence_against_numpy():
         np.testing.assert_allclose(f, ref[t], **TOL)
 
 
+@pytest.mark.parametrize("unroll", [2, 6])
+def test_lstm_unroll_gives_the_same_sequence(unroll):
+    """`unroll` changes the loop, not the numbers: 6 steps with resets, against numpy."""
+    torso = networks.lstm_torso(3, 4, unroll=unroll)
+    params = spread(torso.init(jax.random.key(0)), 1, 0.5)
+    x = normal(2, (6, 3, 3))
+    reset = jnp.zeros((6, 3)).at[3, 1].set(1.0)
+    carry0 = networks.LSTMCarry(normal(3, (3, 4)), normal(4, (3, 4)))
+    _, feats = jax.jit(torso.sequence)(params, carry0, x, reset)
+    ref, _, _ = np_lstm(params, np.asarray(x), np.asarray(reset), carry0.cell, carry0.hidden)
+    np.testing.assert_allclose(feats, ref, **TOL)
+
+
 def test_make_torso_kinds():
     assert not networks.make_torso("mlp", 3, 7).recurrent
     assert networks.make_torso("mlp", 3, 7).feature_size == 7

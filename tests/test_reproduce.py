@@ -25,6 +25,7 @@ def test_shipped_grid_sections_load(section):
     ("[quick]\ntasks = ['cartpole']\nmethods = ['gial']\n", "unknown method 'gial'"),
     ("[quick]\ntasks = []\nmethods = ['gail']\n", "non-empty"),
     ("[quick\n", "not valid TOML"),
+    ("[quick]\ntasks = ['cartpole']\nmethods = ['gail']\nshifted = { cartpole = [{ nosuch = 1.0 }] }\n", "nosuch"),
 ])
 def test_bad_grids_are_refused(tmp_path, text, message):
     path = tmp_path / "grid.toml"
@@ -48,6 +49,7 @@ methods = ["gail"]
 seeds = 2
 iterations = { cartpole = 10 }
 num_envs = { cartpole = 8 }
+shifted = { cartpole = [{ masspole = 0.5 }] }
 """
 
 
@@ -63,6 +65,9 @@ def test_reproduce_resumes_and_reports(tmp_path):
     assert index["summary"]["config"]["num_envs"] == 8 and index["summary"]["config"]["num_iterations"] == 10
     assert "jax" in index["summary"]["environment"] and (root / "cartpole" / "gail" / "eval_curve.csv").exists()
     assert (root / "results.csv").read_text().splitlines()[1].startswith("cartpole,gail,2,")
+    shifted = index["summary"]["shifted"]["masspole=0.5"]
+    assert shifted["overrides"] == {"masspole": 0.5} and len(shifted["return"]["values"]) == 2
+    assert shifted["expert_score"] > 100  # the shipped expert still balances a heavier pole
 
     before = (root / "index.json").read_text()
     lines.clear()
@@ -74,6 +79,14 @@ def test_reproduce_resumes_and_reports(tmp_path):
     assert re.search(r"\| gail \| -?[0-9.]+ \+- [0-9.]+ / 200\.00 \+- 0\.00 \|", text)  # ours beside the paper's
     assert "177.19 +- 52.83" in text  # the paper's BC row, which we did not run
     assert (root / "figures" / "curve_cartpole.png").stat().st_size > 0
+    assert "## Hidden information" in text and "| cartpole | masspole=0.5 | gail |" in text
+
+
+def test_confidence_interval_by_hand():
+    # mean 3, sample std sqrt(2.5), t(0.975, 4 dof) = 2.776445: half-width 2.776445 * sqrt(2.5 / 5)
+    mean, half = report_mod.confidence_interval([1, 2, 3, 4, 5])
+    assert mean == 3.0 and half == pytest.approx(2.776445 * np.sqrt(0.5), rel=1e-6)
+    assert report_mod.confidence_interval([7.0]) == (7.0, 0.0)
 
 
 def test_foreign_folder_is_refused(tmp_path, capsys):

@@ -1,0 +1,40 @@
+#!/usr/bin/env bash
+# The GPU commands behind benchmarks/results/*_h100*.json, grouped as they were run (one device
+# command each, under 10 minutes). Each row is its own process (so that its peak memory is its
+# own) with its own timeout, writing under $OUT as it goes.
+#   bash benchmarks/gpu_batch.sh A     # on the GPU machine, after the wheel install of ../shared/gpu/README.md
+set -u
+OUT=${OUT:-/tmp/out}
+mkdir -p "$OUT"
+TT="python3 benchmarks/train_throughput.py --iterations 1 --repeats 2"
+run() { local t=$1; shift; echo "+ $*"; timeout "$t" "$@" 2>&1 | grep -v "Failed to import\|^WARNING" | tail -20; }
+case "${1:-A}" in
+A)  # issue 4: the last method row; issue 8: sharded path on one device; issue 7: drift; issue 3: rl rows
+    run 120 $TT --tasks hopper --methods irl+simile --num-envs 16384 --out "$OUT/train_irl_simile.json"
+    run 100 $TT --tasks hopper --methods gail+simile --num-envs 16384 --out "$OUT/train_unsharded.json"
+    run 100 $TT --tasks hopper --methods gail+simile --num-envs 16384 --devices 1 --out "$OUT/train_devices1.json"
+    run 150 python3 benchmarks/determinism.py --task hopper --method gail+simile --num-envs 4096 --iterations 5 \
+        --runs 3 --out "$OUT/determinism_h100.json"
+    run 150 $TT --tasks hopper --methods rl rl+lstm --num-envs 4096 16384 --out "$OUT/train_rl.json"
+    run 90 $TT --tasks hopper --methods rl+lstm gail+simile --num-envs 16384 --lstm-unroll 10 \
+        --out "$OUT/train_unroll10.json"
+    ;;
+B)  # issue 3: ant rows and the raw env limits they are read against
+    run 150 python3 benchmarks/env_throughput.py --tasks hopper ant --batch-sizes 4096 16384 --raw \
+        --out "$OUT/env_throughput_h100.json"
+    run 170 $TT --tasks ant --methods rl rl+lstm --num-envs 4096 16384 --out "$OUT/train_ant_rl.json"
+    run 120 $TT --tasks ant --methods gail gail+simile --num-envs 16384 --out "$OUT/train_ant_gail.json"
+    ;;
+C)  # issue 6: how cost grows with envs (64K), rollout length and LSTM width, hopper
+    run 100 python3 benchmarks/env_throughput.py --tasks hopper --batch-sizes 65536 --raw \
+        --out "$OUT/env_throughput_h100_64k.json"
+    run 120 $TT --tasks hopper --methods gail gail+simile --num-envs 65536 --out "$OUT/train_64k.json"
+    for T in 25 100; do
+        run 70 $TT --tasks hopper --methods gail+simile --num-envs 16384 --rollout-length $T --out "$OUT/train_T$T.json"
+    done
+    for H in 50 200; do
+        run 70 $TT --tasks hopper --methods gail+simile --num-envs 16384 --hidden-size $H --out "$OUT/train_H$H.json"
+    done
+    ;;
+*) echo "unknown part $1"; exit 2 ;;
+esac
