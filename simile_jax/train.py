@@ -334,7 +334,9 @@ def make_trainer(config: TrainConfig, env, demos=None, mesh: jax.sharding.Mesh |
         def mean_kl(params):
             return jnp.mean(dist.kl(old_dist, dist_params_of(params)))
 
-        policy_params, info = trpo.trpo_step(surrogate, mean_kl, state.policy_params, trpo_config)
+        fvp = trpo.make_gauss_newton_fvp(dist_params_of, lambda d: jnp.mean(dist.kl(old_dist, d)),
+                                         state.policy_params, trpo_config.cg_damping)
+        policy_params, info = trpo.trpo_step(surrogate, mean_kl, state.policy_params, trpo_config, fvp)
         value_params, value_opt_state, value_loss = trpo.value_regression(
             value_net.apply, value_opt, state.value_params, state.value_opt_state,
             obs_n, targets, key_value, cfg.value_epochs, cfg.value_minibatches)

@@ -48,6 +48,7 @@ __all__ = [
     "conjugate_gradient",
     "fisher_vector_product",
     "make_fisher_vector_product",
+    "make_gauss_newton_fvp",
     "trpo_step",
     "value_regression",
 ]
@@ -132,6 +133,34 @@ def make_fisher_vector_product(
     return lambda v: _add_damping(hvp(v), v, damping)
 
 
+def make_gauss_newton_fvp(
+    outputs_fn: Callable[[Params], Any],
+    output_kl_fn: Callable[[Any], jax.Array],
+    params: Params,
+    damping: float | jax.Array,
+) -> Callable[[Params], Params]:
+    """``v -> J^T H J v + damping v``: the Fisher-vector product through the policy's outputs.
+
+    ``outputs_fn(p)`` gives the distribution parameters of the whole batch (any pytree) and
+    ``output_kl_fn(d) = mean KL(pi_old || pi_d)`` is the KL as a function of them, so that
+    ``kl_fn = output_kl_fn . outputs_fn``. ``J`` is the Jacobian of ``outputs_fn`` at ``params`` and
+    ``H`` the Hessian of ``output_kl_fn`` at ``outputs_fn(params)``. Where ``params`` are the old
+    policy's, ``output_kl_fn`` has zero gradient, so ``J^T H J`` is exactly the Hessian of ``kl_fn``
+    that :func:`make_fisher_vector_product` gives, but each product costs one linear pass forward and
+    one transposed pass through the network instead of forward-over-reverse through its gradient
+    (for an LSTM policy: two scans over time instead of four).
+    """
+    outputs, jvp = jax.linearize(outputs_fn, params)
+    transpose = jax.linear_transpose(jvp, params)
+    _, output_hvp = jax.linearize(jax.grad(output_kl_fn), outputs)
+
+    def fvp(v):
+        (jt,) = transpose(output_hvp(jvp(v)))
+        return _add_damping(jt, v, damping)
+
+    return fvp
+
+
 # ---------------------------------------------------------------------------------------------
 # TRPO step.
 # ---------------------------------------------------------------------------------------------
@@ -198,6 +227,7 @@ def trpo_step(
     kl_fn: Callable[[Params], jax.Array],
     params: Params,
     config: TRPOConfig = TRPOConfig(),  # noqa: B008 - frozen, immutable default
+    fvp: Callable[[Params], Params] | None = None,
 ) -> tuple[Params, TRPOInfo]:
     """One TRPO update of ``params`` (any pytree of float arrays).
 
@@ -206,6 +236,8 @@ def trpo_step(
       kl_fn: ``p -> mean KL(pi_old || pi_p)`` with ``pi_old`` held fixed.
       params: the old policy parameters.
       config: :class:`TRPOConfig`.
+      fvp: ``v -> (F + cg_damping I) v`` at ``params``, e.g. :func:`make_gauss_newton_fvp`; by default
+        :func:`make_fisher_vector_product` of ``kl_fn`` with ``config.cg_damping``.
 
     Returns:
       ``(new_params, info)``. A candidate ``params + backtrack_ratio**k * full_step`` is accepted, for
@@ -220,7 +252,8 @@ def trpo_step(
     g_flat, unravel = ravel_pytree(grad)
     grad_norm = jnp.sqrt(jnp.vdot(g_flat, g_flat)).astype(dtype)
 
-    fvp = make_fisher_vector_product(kl_fn, params, config.cg_damping)
+    if fvp is None:
+        fvp = make_fisher_vector_product(kl_fn, params, config.cg_damping)
     step_dir = conjugate_gradient(fvp, grad, config.cg_iters, config.cg_residual_tol)
     x_flat = ravel_pytree(step_dir)[0]
     xfx = jnp.vdot(x_flat, ravel_pytree(fvp(step_dir))[0]).astype(dtype)

@@ -61,8 +61,10 @@ def gaussian_kl(p_mean, p_log_std, q_mean, q_log_std):
     )
 
 
-def explicit_fisher_check(kl_fn, params, key, damping=0.1, linearized=True):
-    """Fisher-vector products == (jax.hessian of the flattened KL) @ v + damping v, all in one jit."""
+def explicit_fisher_check(kl_fn, params, key, damping=0.1, linearized=True, outputs=None):
+    """Fisher-vector products == (jax.hessian of the flattened KL) @ v + damping v, all in one jit.
+    `outputs=(outputs_fn, output_kl_fn)` with kl_fn = output_kl_fn . outputs_fn also checks the
+    Gauss-Newton product."""
     flat, unravel = ravel_pytree(params)
     v_flat = jax.random.normal(key, flat.shape)
     v = unravel(v_flat)
@@ -73,6 +75,8 @@ def explicit_fisher_check(kl_fn, params, key, damping=0.1, linearized=True):
         products = [ravel_pytree(trpo.fisher_vector_product(kl_fn, params, v, damping))[0]]
         if linearized:
             products.append(ravel_pytree(trpo.make_fisher_vector_product(kl_fn, params, damping)(v))[0])
+        if outputs is not None:
+            products.append(ravel_pytree(trpo.make_gauss_newton_fvp(*outputs, params, damping)(v))[0])
         return kl_fn(params), hessian, products
 
     kl_at_old, hessian, products = compute(params, v)
@@ -195,11 +199,16 @@ def test_fvp_project_policies_match_hessian(kind, discrete):
     key_setup, key_v = jax.random.split(jax.random.key(2))
     params, carry0, obs, prev_action, reset, old = setup(key_setup)
 
-    def kl_fn(p):
-        new = policy.sequence(p, carry0, obs, prev_action, reset)
+    def outputs_fn(p):
+        return policy.sequence(p, carry0, obs, prev_action, reset)
+
+    def output_kl_fn(new):
         return jnp.mean(policy.distribution.kl(lax.stop_gradient(old), new))
 
-    explicit_fisher_check(kl_fn, params, key_v, linearized=False)
+    def kl_fn(p):
+        return output_kl_fn(outputs_fn(p))
+
+    explicit_fisher_check(kl_fn, params, key_v, linearized=False, outputs=(outputs_fn, output_kl_fn))
 
 
 # ---------------------------------------------------------------------------------------------
