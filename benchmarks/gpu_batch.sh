@@ -9,17 +9,19 @@ mkdir -p "$OUT"
 TT="python3 benchmarks/train_throughput.py --iterations 1 --repeats 2"
 run() { local t=$1; shift; echo "+ $*"; timeout "$t" "$@" 2>&1 | grep -v "Failed to import\|^WARNING" | tail -20; }
 case "${1:-A}" in
-A)  # issue 4: the last method row; issue 8: sharded path on one device; issue 7: drift; issue 3: rl rows
-    run 120 $TT --tasks hopper --methods irl+simile --num-envs 16384 --out "$OUT/train_irl_simile.json"
-    run 100 $TT --tasks hopper --methods gail+simile --num-envs 16384 --out "$OUT/train_unsharded.json"
-    run 100 $TT --tasks hopper --methods gail+simile --num-envs 16384 --devices 1 --out "$OUT/train_devices1.json"
-    run 150 python3 benchmarks/determinism.py --task hopper --method gail+simile --num-envs 4096 --iterations 5 \
-        --runs 3 --out "$OUT/determinism_h100.json"
-    run 150 $TT --tasks hopper --methods rl rl+lstm --num-envs 4096 16384 --out "$OUT/train_rl.json"
+A)  # issues 3, 4: every method at 16K envs and the rl rows at 4K, one process per row (own peak memory);
+    # issue 8: the sharded path on one device; issue 7: run-to-run drift
+    for m in gail+simile rl rl+lstm gail gail+lstm-policy irl irl+simile; do
+        run 75 $TT --tasks hopper --methods $m --num-envs 16384 --out "$OUT/train_h100.json" --append
+    done
+    run 75 $TT --tasks hopper --methods gail+simile --num-envs 16384 --devices 1 --out "$OUT/train_devices1.json"
+    run 130 python3 benchmarks/determinism.py --task hopper --method gail+simile --num-envs 4096 --iterations 5 \
+        --runs 3 --out "$OUT/determinism.json"
+    run 90 $TT --tasks hopper --methods rl rl+lstm --num-envs 4096 --out "$OUT/train_h100.json" --append
+    ;;
+B)  # issue 3: ant rows and the raw env limits they are read against; the LSTM scan unrolled
     run 90 $TT --tasks hopper --methods rl+lstm gail+simile --num-envs 16384 --lstm-unroll 10 \
         --out "$OUT/train_unroll10.json"
-    ;;
-B)  # issue 3: ant rows and the raw env limits they are read against
     run 150 python3 benchmarks/env_throughput.py --tasks hopper ant --batch-sizes 4096 16384 --raw \
         --out "$OUT/env_throughput_h100.json"
     run 170 $TT --tasks ant --methods rl rl+lstm --num-envs 4096 16384 --out "$OUT/train_ant_rl.json"
