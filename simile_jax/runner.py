@@ -22,8 +22,24 @@ import simile_jax
 from simile_jax import assets, bc, checkpoint, data, envs, expert, methods, networks, policy_io, rollout, train
 
 
+def source_commit() -> str | None:
+    """The git commit of the simile_jax source that runs (with "+dirty" if it has uncommitted changes),
+    or None outside a git checkout."""
+    import subprocess
+
+    root = Path(simile_jax.__file__).resolve().parent.parent
+    try:
+        commit = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True, text=True,
+                                timeout=10, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "-C", str(root), "status", "--porcelain", "--", "simile_jax"],
+                               capture_output=True, text=True, timeout=10, check=True).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return commit + ("+dirty" if dirty else "")
+
+
 def environment_info() -> dict:
-    """Device, versions and host: written into every result file."""
+    """Device, versions, source commit and host: written into every result file."""
     import brax
     import flax
     import optax
@@ -31,7 +47,7 @@ def environment_info() -> dict:
     device = jax.devices()[0]
     return {"device": f"{device.platform}:{getattr(device, 'device_kind', '')}", "num_devices": jax.device_count(),
             "jax": jax.__version__, "flax": flax.__version__, "optax": optax.__version__, "brax": brax.__version__,
-            "simile_jax": simile_jax.__version__, "python": platform.python_version(),
+            "simile_jax": simile_jax.__version__, "commit": source_commit(), "python": platform.python_version(),
             "date": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
 
 

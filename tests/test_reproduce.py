@@ -63,7 +63,8 @@ def test_reproduce_resumes_and_reports(tmp_path):
     assert [(r["task"], r["method"], r["seeds"]) for r in runs] == [("cartpole", "gail", 2)]
     index = json.loads((root / "index.json").read_text())["runs"][0]
     assert index["summary"]["config"]["num_envs"] == 8 and index["summary"]["config"]["num_iterations"] == 10
-    assert "jax" in index["summary"]["environment"] and (root / "cartpole" / "gail" / "eval_curve.csv").exists()
+    assert {"jax", "commit"} <= set(index["summary"]["environment"])
+    assert (root / "cartpole" / "gail" / "eval_curve.csv").exists()
     assert (root / "results.csv").read_text().splitlines()[1].startswith("cartpole,gail,2,")
     shifted = index["summary"]["shifted"]["masspole=0.5"]
     assert shifted["overrides"] == {"masspole": 0.5} and len(shifted["return"]["values"]) == 2
