@@ -129,6 +129,7 @@ def _build_parser() -> argparse.ArgumentParser:
                          help="SIMILE's parts one at a time")
     section.add_argument("--hidden", dest="section", action="store_const", const="hidden",
                          help="partially observed tasks and shifted dynamics (docs/tasks.md)")
+    section.add_argument("--section", dest="section", help="any [section] of the grid file")
     p.set_defaults(section="full")
     p.add_argument("--grid", default=None, help="grid file (default experiments/table1.toml)")
     p.add_argument("--demos-dir", default=None, help="folder of TASK.npz demonstrations (default: the shipped ones)")

@@ -20,7 +20,7 @@ from pathlib import Path
 from simile_jax import assets, data, envs, methods, runner
 
 DEFAULT_GRID = Path(__file__).resolve().parent.parent / "experiments" / "table1.toml"
-SECTIONS = ("full", "ablation", "quick", "hidden")
+SECTIONS = ("full", "ablation", "quick", "hidden", "hidden_mjx")
 
 
 @dataclass(frozen=True)

@@ -302,11 +302,14 @@ def shift_label(overrides: dict) -> str:
     return ",".join(f"{k}={v}" for k, v in sorted(overrides.items()))
 
 
-def expert_score_on(task: str, overrides: dict, episodes: int = 50, seed: int = 0) -> float | None:
-    """Mean true return of the shipped expert of `task`'s full-state task on `make(task, **overrides)`;
-    None when no expert is shipped for it (the MuJoCo tasks)."""
+def expert_score_on(task: str, overrides: dict, episodes: int = 50, seed: int = 0,
+                    expert_dir: str | Path | None = None) -> float | None:
+    """Mean true return of an expert of `task`'s full-state task on `make(task, **overrides)`: the one in
+    `expert_dir` if it holds one, else the shipped one; None when there is neither (MuJoCo without
+    `expert_dir`)."""
     env = envs.full_env(envs.make(task, **overrides))
-    path = assets.expert_path(env.name)
+    path = Path(expert_dir) if expert_dir and (Path(expert_dir) / "policy.json").exists() else None
+    path = path or assets.expert_path(env.name)
     if not (path / "policy.json").exists():
         return None
     policy, params, stats, _ = policy_io.load_policy(path, task=env.name)
@@ -315,12 +318,12 @@ def expert_score_on(task: str, overrides: dict, episodes: int = 50, seed: int = 
 
 
 def evaluate_shifted(task: str, config: train.TrainConfig, state, shifts, episodes: int = 50, seed: int = 0,
-                     log=print) -> dict:
+                     log=print, expert_dir=None) -> dict:
     """True returns of the final policies of a run (`state` with leading axis [S]) on shifted dynamics.
 
     `shifts`: a list of override dicts of `envs.make(task, **overrides)` (docs/tasks.md), e.g.
     `[{"link_mass_2": 2.0}]`. Returns `{label: {"overrides", "return" (stats over seeds of each seed's
-    mean over `episodes` episodes), "expert_score" (the shipped expert on the same shift, or None),
+    mean over `episodes` episodes), "expert_score" (`expert_score_on` the same shift, or None),
     "normalized_score" (against that expert and the unshifted random score, or None)}}`.
     """
     out = {}
@@ -331,7 +334,7 @@ def evaluate_shifted(task: str, config: train.TrainConfig, state, shifts, episod
         keys = jax.random.split(jax.random.key(seed), int(jax.tree.leaves(state.iteration)[0].shape[0]))
         evaluate = jax.vmap(lambda s, k: rollout.evaluate(env, policy, s.policy_params, s.obs_stats, k, episodes))
         per_seed = np.asarray(jax.jit(evaluate)(state, keys)).mean(axis=1)
-        expert_score = expert_score_on(task, overrides, seed=seed)
+        expert_score = expert_score_on(task, overrides, seed=seed, expert_dir=expert_dir)
         label = shift_label(overrides)
         normalized = (None if expert_score is None else
                       _stats(train.normalized_score(per_seed, expert_score, config.random_score)))
@@ -364,7 +367,8 @@ def train_imitation(task: str, method: str, env, demos, seeds: int, out: Path | 
                "config": config_dict(config),
                "environment": environment_info(), "devices": int(train.make_mesh(devices).devices.size)}
     if shifts:
-        summary["shifted"] = evaluate_shifted(task, config, state, shifts, seed=seed, log=log)
+        summary["shifted"] = evaluate_shifted(task, config, state, shifts, seed=seed, log=log,
+                                              expert_dir=demos.metadata.get("expert_dir"))
     if out is not None:
         write_metrics(out, metrics)
         plot_curve(out, metrics, f"{method} on {task}", config.expert_score)

@@ -101,6 +101,7 @@ def test_foreign_folder_is_refused(tmp_path, capsys):
 @pytest.mark.parametrize("argv, message", [
     (["reproduce", "--tasks", "nosuch"], "unknown task 'nosuch'"),
     (["reproduce", "--methods", "gial"], "unknown method 'gial'"),
+    (["reproduce", "--section", "nosuch"], "no [nosuch] grid"),
     (["report", "/nonexistent/results"], "no index.json"),
 ])
 def test_user_errors_are_one_line(argv, message, capsys, tmp_path):
