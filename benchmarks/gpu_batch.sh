@@ -10,14 +10,15 @@ TT="python3 benchmarks/train_throughput.py --iterations 1 --repeats 2"
 run() { local t=$1; shift; echo "+ $*"; timeout "$t" "$@" 2>&1 | grep -v "Failed to import\|^WARNING" | tail -20; }
 case "${1:-A}" in
 A)  # issues 3, 4: every method at 16K envs and the rl rows at 4K, one process per row (own peak memory);
-    # issue 8: the sharded path on one device; issue 7: run-to-run drift
-    for m in gail+simile rl rl+lstm gail gail+lstm-policy irl irl+simile; do
-        run 75 $TT --tasks hopper --methods $m --num-envs 16384 --out "$OUT/train_h100.json" --append
-    done
+    # issue 8: the sharded path on one device; issue 7: run-to-run drift. Most needed first.
+    run 75 $TT --tasks hopper --methods gail+simile --num-envs 16384 --out "$OUT/train.json" --append
     run 75 $TT --tasks hopper --methods gail+simile --num-envs 16384 --devices 1 --out "$OUT/train_devices1.json"
     run 130 python3 benchmarks/determinism.py --task hopper --method gail+simile --num-envs 4096 --iterations 5 \
         --runs 3 --out "$OUT/determinism.json"
-    run 90 $TT --tasks hopper --methods rl rl+lstm --num-envs 4096 --out "$OUT/train_h100.json" --append
+    for m in rl rl+lstm gail gail+lstm-policy irl irl+simile; do
+        run 75 $TT --tasks hopper --methods $m --num-envs 16384 --out "$OUT/train.json" --append
+    done
+    run 90 $TT --tasks hopper --methods rl rl+lstm --num-envs 4096 --out "$OUT/train.json" --append
     ;;
 B)  # issue 3: ant rows and the raw env limits they are read against; the LSTM scan unrolled
     run 90 $TT --tasks hopper --methods rl+lstm gail+simile --num-envs 16384 --lstm-unroll 10 \
