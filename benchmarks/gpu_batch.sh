@@ -20,6 +20,14 @@ A)  # issues 3, 4: every method at 16K envs and the rl rows at 4K, one process p
     done
     run 90 $TT --tasks hopper --methods rl rl+lstm --num-envs 4096 --out "$OUT/train.json" --append
     ;;
+A2) # the short form of A, for a session with little device time left
+    run 75 $TT --tasks hopper --methods gail+simile --num-envs 16384 --out "$OUT/train.json" --append
+    run 75 $TT --tasks hopper --methods gail+simile --num-envs 16384 --devices 1 --out "$OUT/train_devices1.json"
+    run 70 $TT --tasks hopper --methods rl --num-envs 16384 --out "$OUT/train.json" --append
+    run 70 $TT --tasks hopper --methods rl+lstm --num-envs 16384 --out "$OUT/train.json" --append
+    run 130 python3 benchmarks/determinism.py --task hopper --method gail+simile --num-envs 4096 --iterations 5 \
+        --runs 3 --out "$OUT/determinism.json"
+    ;;
 B)  # issue 3: ant rows and the raw env limits they are read against; the LSTM scan unrolled
     run 90 $TT --tasks hopper --methods rl+lstm gail+simile --num-envs 16384 --lstm-unroll 10 \
         --out "$OUT/train_unroll10.json"
