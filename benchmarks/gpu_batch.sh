@@ -28,6 +28,12 @@ A2) # the short form of A, for a session with little device time left
     run 130 python3 benchmarks/determinism.py --task hopper --method gail+simile --num-envs 4096 --iterations 5 \
         --runs 3 --out "$OUT/determinism.json"
     ;;
+A3) # the shortest: issue 8's two rows and issue 7's drift with the MLP (fastest compile)
+    run 70 $TT --tasks hopper --methods gail+simile --num-envs 16384 --out "$OUT/train.json" --append
+    run 70 $TT --tasks hopper --methods gail+simile --num-envs 16384 --devices 1 --out "$OUT/train_devices1.json"
+    run 100 python3 benchmarks/determinism.py --task hopper --method gail --num-envs 4096 --iterations 3 \
+        --runs 3 --out "$OUT/determinism.json"
+    ;;
 B)  # issue 3: ant rows and the raw env limits they are read against; the LSTM scan unrolled
     run 90 $TT --tasks hopper --methods rl+lstm gail+simile --num-envs 16384 --lstm-unroll 10 \
         --out "$OUT/train_unroll10.json"
