@@ -318,14 +318,15 @@ def plot_curves(results, task: str, path: Path) -> bool:
     if not runs:
         return False
     fig, ax = plt.subplots(figsize=(6, 4))
-    for m, s in runs:
+    for i, (m, s) in enumerate(runs):
+        color = f"C{i % 10}"
         if "curve" in s:
             c = s["curve"]
-            ax.plot(c["iteration"], np.nanmean(c["return_mean"], axis=0), label=m)
+            ax.plot(c["iteration"], np.nanmean(c["return_mean"], axis=0), label=m, color=color)
             ax.fill_between(c["iteration"], np.nanmin(c["return_mean"], axis=0), np.nanmax(c["return_mean"], axis=0),
-                            alpha=0.15)
+                            alpha=0.15, color=color)
         else:
-            ax.axhline(s["final_return"]["mean"], linestyle=":", label=f"{m} (final)")
+            ax.axhline(s["final_return"]["mean"], linestyle=":", label=f"{m} (final)", color=color)
     expert, random = _anchor_scores(results, task)
     if expert is not None:
         ax.axhline(expert, color="k", linestyle="--", label="expert")
