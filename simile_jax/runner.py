@@ -38,6 +38,9 @@ def source_commit() -> str | None:
     return commit + ("+dirty" if dirty else "")
 
 
+SOURCE_COMMIT = source_commit()  # read once, when this process imports the code it runs
+
+
 def environment_info() -> dict:
     """Device, versions, source commit and host: written into every result file."""
     import brax
@@ -47,7 +50,7 @@ def environment_info() -> dict:
     device = jax.devices()[0]
     return {"device": f"{device.platform}:{getattr(device, 'device_kind', '')}", "num_devices": jax.device_count(),
             "jax": jax.__version__, "flax": flax.__version__, "optax": optax.__version__, "brax": brax.__version__,
-            "simile_jax": simile_jax.__version__, "commit": source_commit(), "python": platform.python_version(),
+            "simile_jax": simile_jax.__version__, "commit": SOURCE_COMMIT, "python": platform.python_version(),
             "date": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
 
 
