@@ -305,11 +305,21 @@ def shift_label(overrides: dict) -> str:
     return ",".join(f"{k}={v}" for k, v in sorted(overrides.items()))
 
 
+_EXPERT_SCORES: dict[tuple, float | None] = {}  # every method of a grid scores the same expert on a shift
+
+
 def expert_score_on(task: str, overrides: dict, episodes: int = 50, seed: int = 0,
                     expert_dir: str | Path | None = None) -> float | None:
     """Mean true return of an expert of `task`'s full-state task on `make(task, **overrides)`: the one in
     `expert_dir` if it holds one, else the shipped one; None when there is neither (MuJoCo without
-    `expert_dir`)."""
+    `expert_dir`). Computed once per process for each set of arguments."""
+    key = (task, shift_label(overrides), episodes, seed, str(expert_dir))
+    if key not in _EXPERT_SCORES:
+        _EXPERT_SCORES[key] = _expert_score_on(task, overrides, episodes, seed, expert_dir)
+    return _EXPERT_SCORES[key]
+
+
+def _expert_score_on(task, overrides, episodes, seed, expert_dir):
     env = envs.full_env(envs.make(task, **overrides))
     path = Path(expert_dir) if expert_dir and (Path(expert_dir) / "policy.json").exists() else None
     path = path or assets.expert_path(env.name)
@@ -334,7 +344,7 @@ def evaluate_shifted(task: str, config: train.TrainConfig, state, shifts, episod
         env = envs.make(task, **overrides)
         policy = networks.make_policy(config.policy, env.observation_size, env.action_size, env.discrete,
                                       config.hidden_size)
-        keys = jax.random.split(jax.random.key(seed), int(jax.tree.leaves(state.iteration)[0].shape[0]))
+        keys = jax.random.split(jax.random.key(seed), state.iteration.shape[0])
         evaluate = jax.vmap(lambda s, k: rollout.evaluate(env, policy, s.policy_params, s.obs_stats, k, episodes))
         per_seed = np.asarray(jax.jit(evaluate)(state, keys)).mean(axis=1)
         expert_score = expert_score_on(task, overrides, seed=seed, expert_dir=expert_dir)
