@@ -55,6 +55,13 @@ def _positive_int(text):
     return value
 
 
+def _positive_float(text):
+    value = float(text)
+    if not 0 < value < float("inf"):
+        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text}")
+    return value
+
+
 def _build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="simile-jax", description=__doc__.split("\n\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -77,7 +84,10 @@ def _build_parser() -> argparse.ArgumentParser:
                    help="time limit while training (evaluation always uses the task's own)")
     p.add_argument("--policy", choices=["mlp", "lstm"], default="mlp")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--eval-episodes", type=_positive_int, default=100)
+    p.add_argument("--eval-episodes", type=_positive_int, default=100, help="episodes of the final evaluation")
+    p.add_argument("--eval-every", type=_positive_int, default=None,
+                   help="iterations between evaluations while training (default: min(10, iterations))")
+    p.add_argument("--max-kl", type=_positive_float, default=0.01, help="TRPO KL bound per iteration")
     _checkpoint_options(p)
     _devices_option(p)
 
@@ -201,11 +211,11 @@ def cmd_expert(args) -> None:
     train_env = envs.make(args.env, **({"episode_length": args.episode_length} if args.episode_length else {}))
     defaults = methods.TASK_DEFAULTS[args.env]
     iterations = args.iterations or defaults.expert_iterations
-    eval_every = max(1, min(10, iterations))
+    eval_every = args.eval_every or max(1, min(10, iterations))
     iterations = -(-iterations // eval_every) * eval_every
     config = train.TrainConfig(method="rl", policy=args.policy, num_envs=args.num_envs or defaults.num_envs,
                                rollout_length=defaults.rollout_length, num_iterations=iterations,
-                               eval_every=eval_every)
+                               eval_every=eval_every, max_kl=args.max_kl)
     mesh = _check_devices(args, config.num_envs)
     directory = _checkpoint_dir(args, out, "an expert")
     print(f"expert: TRPO on the true reward of {args.env}, {iterations} iterations of "
@@ -222,12 +232,14 @@ def cmd_expert(args) -> None:
     evaluation = {"task": args.env, "episodes": args.eval_episodes, "return_mean": float(returns.mean()),
                   "return_std": float(returns.std()), "random_return_mean": rand_mean,
                   "random_return_std": rand_std, "train_episode_length": train_env.episode_length,
-                  "iterations": iterations, "wall_seconds": time.time() - t0,
+                  "iterations": iterations, "num_envs": config.num_envs,
+                  "rollout_length": config.rollout_length, "max_kl": args.max_kl,
+                  "wall_seconds": time.time() - t0,
                   "environment": runner.environment_info()}
     policy_io.save_policy(out, state.policy_params, state.obs_stats, task=args.env, kind=args.policy,
                           hidden_size=config.hidden_size, observation_size=eval_env.observation_size,
                           action_size=eval_env.action_size, discrete=eval_env.discrete,
-                          extra={"trained_by": "trpo", "iterations": iterations})
+                          extra={"trained_by": "trpo", "iterations": iterations, "max_kl": args.max_kl})
     (out / "evaluation.json").write_text(json.dumps(evaluation, indent=2))
     print(json.dumps({k: evaluation[k] for k in ("task", "episodes", "return_mean", "return_std")}))
 

@@ -223,6 +223,12 @@ def test_expert_refuses_a_folder_holding_a_policy(capsys, policy_dir):
     assert snapshot(policy_dir) == before
 
 
+@pytest.mark.parametrize("value", ["0", "-0.01", "nan", "inf"])
+def test_expert_refuses_a_kl_bound_that_is_not_positive(capsys, tmp_path, value):
+    run_error(capsys, ["expert", "--env", "cartpole", "--out", tmp_path / "e", "--max-kl", value], "--max-kl")
+    assert not (tmp_path / "e").exists()
+
+
 def test_demos_refuses_an_existing_file(capsys, demos_file, policy_dir):
     before = demos_file.read_bytes()
     run_error(

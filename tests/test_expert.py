@@ -60,3 +60,21 @@ def test_cli_demos_of_a_po_task_from_the_full_state_expert(tmp_path, capsys):
     assert cli.main(argv) == 0, capsys.readouterr().err
     demos = data.load_demos(out, task=envs.make("cartpole-po"))
     assert demos.obs.shape[-1] == 2 and demos.metadata["expert_task"] == "cartpole"
+
+
+def test_cli_expert_trains_saves_and_records_its_settings(tmp_path, capsys):
+    """The `expert` command end to end at a tiny size: a loadable policy and an evaluation JSON that
+    names the TRPO settings it ran with."""
+    import json
+
+    from simile_jax import cli
+
+    out = tmp_path / "expert"
+    argv = ["expert", "--env", "cartpole", "--out", str(out), "--iterations", "3", "--num-envs", "8",
+            "--eval-every", "3", "--eval-episodes", "4", "--max-kl", "0.02", "--checkpoint-every", "0"]
+    assert cli.main(argv) == 0, capsys.readouterr().err
+    evaluation = json.loads((out / "evaluation.json").read_text())
+    assert evaluation["iterations"] == 3 and evaluation["num_envs"] == 8 and evaluation["max_kl"] == 0.02
+    assert evaluation["episodes"] == 4 and np.isfinite(evaluation["return_mean"])
+    _, _, _, meta = policy_io.load_policy(out, task="cartpole")
+    assert meta["max_kl"] == 0.02 and meta["trained_by"] == "trpo"
