@@ -11,6 +11,7 @@ import csv
 import hashlib
 import json
 import platform
+import shutil
 import time
 from pathlib import Path
 
@@ -385,8 +386,38 @@ def train_imitation(task: str, method: str, env, demos, seeds: int, out: Path | 
     if out is not None:
         write_metrics(out, metrics)
         plot_curve(out, metrics, f"{method} on {task}", config.expert_score)
+        save_final_policies(out, state.policy_params, state.obs_stats, task=task, env=env, kind=config.policy,
+                            hidden_size=config.hidden_size, method=method)
         (out / "evaluation.json").write_text(json.dumps(summary, indent=2))
     return summary
+
+
+def save_final_policies(out: Path, policy_params, obs_stats, *, task: str, env, kind: str, hidden_size: int,
+                        method: str) -> list[Path]:
+    """Writes seed i's policy (leading axis [S] of `policy_params` and `obs_stats`) to
+    `out/policies/seed_i`, loadable by `policy_io.load_policy` and `simile-jax eval --policy`.
+
+    The folder is written whole beside the old one and then swapped in, so a run written again
+    (resumed after it finished, or `--overwrite`) replaces its policies and a crash mid-write
+    leaves the old ones."""
+    out = Path(out)
+    params, stats = jax.device_get((policy_params, obs_stats))
+    seeds = jax.tree.leaves(params)[0].shape[0]
+    final, fresh, old = out / "policies", out / "policies.writing", out / "policies.replaced"
+    for leftover in (fresh, old):
+        if leftover.exists():
+            shutil.rmtree(leftover)
+    for i in range(seeds):
+        policy_io.save_policy(fresh / f"seed_{i}", jax.tree.map(lambda x: x[i], params),
+                              jax.tree.map(lambda x: x[i], stats), task=task, kind=kind, hidden_size=hidden_size,
+                              observation_size=env.observation_size, action_size=env.action_size,
+                              discrete=env.discrete, extra={"trained_by": method, "seed_index": i})
+    if final.exists():
+        final.rename(old)
+    fresh.rename(final)
+    if old.exists():
+        shutil.rmtree(old)
+    return [final / f"seed_{i}" for i in range(seeds)]
 
 
 def train_bc(task: str, env, demos, seeds: int, out: Path | None, simile: bool = False, seed: int = 0,
@@ -396,7 +427,7 @@ def train_bc(task: str, env, demos, seeds: int, out: Path | None, simile: bool =
     config = bc.BCConfig(policy="lstm" if simile else "mlp", **{k: v for k, v in overrides.items() if v is not None})
     _, fn = bc.make_bc(config, env, train_demos, test_demos)
     t0 = time.time()
-    (_, _), metrics = jax.device_get(jax.jit(jax.vmap(fn))(jax.random.split(jax.random.key(seed), seeds)))
+    (params, stats), metrics = jax.device_get(jax.jit(jax.vmap(fn))(jax.random.split(jax.random.key(seed), seeds)))
     elapsed = time.time() - t0
     expert_score = float(demos.metadata["expert_score_mean"])
     random_score = random_score_of(env, demos)  # measured by rollouts when the metadata lacks it
@@ -412,5 +443,7 @@ def train_bc(task: str, env, demos, seeds: int, out: Path | None, simile: bool =
                "best_test_nll": _stats(metrics["best_test_nll"]), "wall_seconds": elapsed,
                "environment": environment_info()}
     if out is not None:
+        save_final_policies(out, params, stats, task=task, env=env, kind=config.policy,
+                            hidden_size=config.hidden_size, method=summary["method"])
         (out / "evaluation.json").write_text(json.dumps(summary, indent=2))
     return summary

@@ -6,7 +6,7 @@ import re
 import numpy as np
 import pytest
 
-from simile_jax import cli, reproduce
+from simile_jax import cli, policy_io, reproduce
 from simile_jax import report as report_mod
 
 
@@ -69,6 +69,9 @@ def test_reproduce_resumes_and_reports(tmp_path):
     shifted = index["summary"]["shifted"]["masspole=0.5"]
     assert shifted["overrides"] == {"masspole": 0.5} and len(shifted["return"]["values"]) == 2
     assert shifted["expert_score"] > 100  # the shipped expert still balances a heavier pole
+    for i in range(2):  # each seed's final policy, ready for `simile-jax eval --policy`
+        _, _, _, meta = policy_io.load_policy(root / "cartpole" / "gail" / "policies" / f"seed_{i}", task="cartpole")
+        assert meta["trained_by"] == "gail" and meta["seed_index"] == i
 
     before = (root / "index.json").read_text()
     lines.clear()
