@@ -37,13 +37,15 @@ class TaskDefaults(NamedTuple):
     # Discriminator / reward-net Adam learning rate. Acrobot's 1e-4 comes from a sweep on 3 seeds
     # (experiments/results/acrobot_sweep_classifier_lr*): at 1e-3 GAIL+SIMILE rose to 0.96 of the
     # expert by iteration 50, then drifted to 0.88; at 1e-4 it ended at 0.98, GAIL at 0.99.
+    # MountainCar's, the same way (experiments/results/mountaincar_sweep_classifier_lr, 3 seeds,
+    # 150 iterations): GAIL+SIMILE ended at 0.958 of the expert at 1e-4, 0.868 at 3e-4, 0.694 at 1e-3.
     classifier_lr: float = 1e-3
 
 
 TASK_DEFAULTS: dict[str, TaskDefaults] = {
     "cartpole": TaskDefaults(10, "positive", 100, 50, 50, 60),
     "acrobot": TaskDefaults(10, "negative", 100, 50, 150, 100, classifier_lr=1e-4),
-    "mountaincar": TaskDefaults(10, "negative", 100, 50, 150, 150),
+    "mountaincar": TaskDefaults(10, "negative", 100, 50, 150, 150, classifier_lr=1e-4),
     "ant": TaskDefaults(25, "positive", 4096, 50, 500, 500),
     "halfcheetah": TaskDefaults(25, "positive", 4096, 50, 500, 500),
     "hopper": TaskDefaults(25, "positive", 4096, 50, 500, 500),
