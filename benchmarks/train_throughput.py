@@ -48,11 +48,13 @@ def peak_memory_bytes():
 
 
 def bench(env, demos, method: str, num_envs: int, rollout_length: int, iterations: int, repeats: int,
-          hidden_size: int, devices: int | None = None, lstm_unroll: int = 1) -> dict:
+          hidden_size: int, devices: int | None = None, lstm_unroll: int = 1, **config_changes) -> dict:
+    """Times `iterations` training iterations of `method`, `repeats` times after a warm-up; any other
+    `TrainConfig` field may be set through `config_changes`."""
     switches = RL_METHODS.get(method) or methods.method_switches(method)
     config = train.TrainConfig(num_envs=num_envs, rollout_length=rollout_length, num_iterations=iterations,
                                eval_every=iterations, hidden_size=hidden_size, lstm_unroll=lstm_unroll,
-                               **switches)
+                               **switches, **config_changes)
     mesh = None if devices is None else train.make_mesh(devices)  # --devices: the sharded path
     trainer = train.make_trainer(config, env, demos if switches["method"] != "rl" else None, mesh=mesh)
     state = jax.jit(trainer.init)(jax.random.key(0))
