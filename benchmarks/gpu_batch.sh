@@ -35,21 +35,24 @@ C2) # issue 6: how cost grows with the rollout length and the LSTM width
         run 140 $TT --tasks hopper --methods gail+simile --num-envs 16384 --hidden-size $H --out "$OUT/train_H$H.json"
     done
     ;;
-E)  # issue 5: a MuJoCo expert by TRPO and its demonstrations: bash gpu_batch.sh E TASK ITERATIONS.
-    # Resumable: a killed run leaves its checkpoints in $OUT/expert_TASK.tar; carry that file back as
-    # experts_in/expert_TASK.tar and the same command resumes it. The expert ends as
-    # $OUT/expert_TASK.tar (policy + evaluation.json) and $OUT/TASK.npz (K demonstrations).
+E)  # issue 5: a MuJoCo expert by TRPO and its demonstrations: bash gpu_batch.sh E TASK ITERATIONS [TIMEOUT].
+    # The expert ends as $OUT/expert_TASK.tar (policy + evaluation.json) and $OUT/TASK.npz (K demos).
+    # Resumable: the same command on the same warm machine resumes from /tmp/experts/TASK/checkpoints
+    # (or from experts_in/expert_TASK.tar, if one was carried).
     task=${2:-hopper}; iterations=${3:-250}; dir=/tmp/experts/$task; resume=
     mkdir -p /tmp/experts
-    if [ -f "experts_in/expert_$task.tar" ]; then tar -xf "experts_in/expert_$task.tar" -C /tmp/experts; resume=--resume; fi
-    run 480 python3 -m simile_jax.cli expert --env "$task" --out "$dir" --iterations "$iterations" --eval-every 50 \
+    # Checkpoints hold the 4,096 MJX env states (about 180 MB for hopper), more than $OUT returns, so
+    # a resume across commands works only on the same warm machine, from /tmp/experts.
+    if [ -d "$dir/checkpoints" ]; then resume=--resume
+    elif [ -f "experts_in/expert_$task.tar" ]; then tar -xf "experts_in/expert_$task.tar" -C /tmp/experts; resume=--resume; fi
+    run "${4:-480}" python3 -m simile_jax.cli expert --env "$task" --out "$dir" --iterations "$iterations" --eval-every 50 \
         --max-kl 0.02 --eval-episodes 50 $resume
     if [ -f "$dir/policy.json" ]; then  # finished: the policy alone (MJX env states make checkpoints large)
         tar -cf "$OUT/expert_$task.tar" -C /tmp/experts --exclude checkpoints "$task"
         k=$(python3 -c "from simile_jax import methods; print(methods.TASK_DEFAULTS['$task'].num_trajectories)")
         run 100 python3 -m simile_jax.cli demos --env "$task" --expert "$dir" --trajectories "$k" --out "$OUT/$task.npz"
     else
-        tar -cf "$OUT/expert_$task.tar" -C /tmp/experts "$task"; ls -la "$OUT"
+        du -sh "$dir"/checkpoints/*; ls -la "$OUT"
     fi
     ;;
 *) echo "unknown part $1"; exit 2 ;;
