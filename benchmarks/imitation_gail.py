@@ -1,14 +1,17 @@
-"""HumanCompatibleAI `imitation`'s GAIL on CartPole from our shipped demonstrations (the other side
-of `vs_imitation.py`).
+"""HumanCompatibleAI `imitation`'s GAIL from our demonstration files (the other side of `vs_imitation.py`).
 
     /tmp/imitation-venv/bin/python benchmarks/imitation_gail.py --generator trpo --out /tmp/trpo.json
+    /tmp/imitation-venv/bin/python benchmarks/imitation_gail.py --env-id Hopper-v4 --episode-length 1000 \
+        --demos hopper.npz --steps-per-round 3200 --generator trpo
 
 Runs in a virtual environment of its own (imitation 1.0.1 pins gymnasium 0.29 and
 stable-baselines3 2.2.1; `vs_imitation.ensure_venv` builds it), so it must not import
 `simile_jax`: the demo file (`docs/demos-format.md`) is read with numpy alone.
 
-Task: gymnasium `CartPole-v1` with `max_episode_steps=200` (our `cartpole`, expert return 200),
-`--num-envs` copies in a `DummyVecEnv` (one process). Generators:
+Task: gymnasium `--env-id` with `max_episode_steps=--episode-length`, by default `CartPole-v1` with
+200 (our `cartpole`, expert return 200); `Hopper-v4` with 1000 is our `hopper` (the same model,
+observation and reward; gymnasium's integrates with RK4 and 100 solver iterations, Brax's MJX model
+with Euler and 4). `--num-envs` copies in a `DummyVecEnv` (one process). Generators:
 
 - `ppo`: imitation's own defaults (`imitation.scripts.train_adversarial`, no named config):
   PPO (sb3 defaults: lr 3e-4, 10 epochs of minibatches of 64, gamma 0.99, GAE lambda 0.95,
@@ -17,11 +20,11 @@ Task: gymnasium `CartPole-v1` with `max_episode_steps=200` (our `cartpole`, expe
   (lr 1e-3) of 1,024 expert + 1,024 generator samples per round, replay buffer = one round.
 - `trpo`: sb3-contrib's TRPO set to our algorithm's settings (`simile_jax.train.TrainConfig`):
   max KL 0.01, gamma 0.99, GAE lambda 0.97, 10 CG iterations, damping 0.1, 10 line-search steps
-  with shrink 0.8, 5,000 steps per round (8 envs x 625 = our 100 x 50), value net fitted by
+  with shrink 0.8, `--steps-per-round` (default 5,000: 8 envs x 625 = our CartPole's 100 x 50), value net fitted by
   Adam lr 1e-3 for 5 epochs of 4 minibatches; 2x100 tanh policy and value nets (separate);
   discriminator 2x100 tanh with running-norm input, 5 AdamW updates (lr 1e-3, weight decay 1e-4)
-  per round on all the expert transitions (2,000 from 10 trajectories) against as many generator
-  samples of that round.
+  per round on all the expert transitions (2,000 from 10 CartPole trajectories; at most one round's
+  steps, sampled, where there are more) against as many generator samples of that round.
 
 Every `--eval-every-steps` training env steps the policy's true return is measured over
 `--eval-episodes` fresh episodes, sampling actions (as ours does), on a separate evaluation
@@ -44,10 +47,6 @@ import time
 import zipfile
 
 import numpy as np
-
-ENV_ID = "CartPole-v1"
-EPISODE_LENGTH = 200
-
 
 # ---------------------------------------------------------------------------------------------
 # Pure helpers (numpy only)
@@ -130,9 +129,10 @@ def package_versions(names=("torch", "imitation", "stable-baselines3", "sb3-cont
 # The run (torch, imitation, stable-baselines3, sb3-contrib)
 
 
-def settings_for(generator: str, num_envs: int, demo_transitions: int = 2000) -> dict:
-    """Hyper-parameters of each generator (see the module docstring); JSON-able. The TRPO variant's
-    discriminator sees all `demo_transitions` expert transitions per update."""
+def settings_for(generator: str, num_envs: int, demo_transitions: int = 2000, steps_per_round: int = 5000) -> dict:
+    """Hyper-parameters of each generator (see the module docstring); JSON-able. The TRPO variant
+    collects `steps_per_round` env steps per round (rounded down to a multiple of `num_envs`); its
+    discriminator sees all `demo_transitions` expert transitions per update, or one round's worth."""
     if generator == "ppo":
         steps_per_round = 2048
         return {"generator": "ppo", "steps_per_round": steps_per_round,
@@ -144,7 +144,6 @@ def settings_for(generator: str, num_envs: int, demo_transitions: int = 2000) ->
                                     gen_replay_buffer_capacity=steps_per_round, allow_variable_horizon=True),
                 "disc_optimizer": {"cls": "Adam", "lr": 1e-3}}
     if generator == "trpo":
-        steps_per_round = 5000
         n_steps = steps_per_round // num_envs
         return {"generator": "trpo", "steps_per_round": n_steps * num_envs,
                 "policy": "sb3 MlpPolicy net_arch pi=[100, 100] vf=[100, 100], tanh",
@@ -153,8 +152,9 @@ def settings_for(generator: str, num_envs: int, demo_transitions: int = 2000) ->
                                   cg_damping=0.1, line_search_shrinking_factor=0.8, line_search_max_iter=10,
                                   normalize_advantage=True),
                 "discriminator": {"hid_sizes": [100, 100], "activation": "Tanh", "normalize_input": "RunningNorm"},
-                "gail_kwargs": dict(demo_batch_size=demo_transitions, n_disc_updates_per_round=5,
-                                    gen_replay_buffer_capacity=n_steps * num_envs, allow_variable_horizon=True),
+                "gail_kwargs": dict(demo_batch_size=min(demo_transitions, n_steps * num_envs),
+                                    n_disc_updates_per_round=5, gen_replay_buffer_capacity=n_steps * num_envs,
+                                    allow_variable_horizon=True),
                 "disc_optimizer": {"cls": "AdamW", "lr": 1e-3, "weight_decay": 1e-4}}
     raise ValueError(f"unknown generator {generator!r}; expected 'ppo' or 'trpo'")
 
@@ -185,12 +185,12 @@ def run(args) -> dict:
                     for t in demo_arrays(demos, args.demo_indices)]
     transitions = im_rollout.flatten_trajectories(trajectories)
 
-    env_kwargs = dict(rng=rng, n_envs=args.num_envs, parallel=False, max_episode_steps=EPISODE_LENGTH,
+    env_kwargs = dict(rng=rng, n_envs=args.num_envs, parallel=False, max_episode_steps=args.episode_length,
                       post_wrappers=[lambda env, _: RolloutInfoWrapper(env)])
-    venv = make_vec_env(ENV_ID, **env_kwargs)
-    eval_venv = make_vec_env(ENV_ID, **{**env_kwargs, "n_envs": args.eval_episodes, "rng": np.random.default_rng(
+    venv = make_vec_env(args.env_id, **env_kwargs)
+    eval_venv = make_vec_env(args.env_id, **{**env_kwargs, "n_envs": args.eval_episodes, "rng": np.random.default_rng(
         args.seed + 1)})
-    settings = settings_for(args.generator, args.num_envs, len(transitions))
+    settings = settings_for(args.generator, args.num_envs, len(transitions), args.steps_per_round)
     if args.generator == "ppo":
         from imitation.policies.base import FeedForward32Policy
 
@@ -254,7 +254,7 @@ def run(args) -> dict:
                               [c["train_seconds"] for c in curve], expert_score, random_score, args.fraction)
     return {
         "side": "imitation", "algorithm": f"imitation GAIL + {args.generator.upper()}",
-        "env": f"gymnasium {ENV_ID}, max_episode_steps={EPISODE_LENGTH}", "num_envs": args.num_envs,
+        "env": f"gymnasium {args.env_id}, max_episode_steps={args.episode_length}", "num_envs": args.num_envs,
         "seed": args.seed, "num_demo_trajectories": len(trajectories),
         "demo_transitions": int(len(transitions)), "expert_score": expert_score, "random_score": random_score,
         "fraction": args.fraction, "threshold_return": random_score + args.fraction * (expert_score - random_score),
@@ -281,6 +281,9 @@ def main(argv=None):
     here = os.path.dirname(os.path.abspath(__file__))
     parser.add_argument("--demos", default=os.path.join(here, "..", "simile_jax", "assets", "demos", "cartpole.npz"))
     parser.add_argument("--demo-indices", type=int, nargs="+", default=None, help="trajectories used (default all)")
+    parser.add_argument("--env-id", default="CartPole-v1", help="gymnasium id")
+    parser.add_argument("--episode-length", type=int, default=200, help="max_episode_steps")
+    parser.add_argument("--steps-per-round", type=int, default=5000, help="TRPO's env steps per round")
     parser.add_argument("--generator", choices=["ppo", "trpo"], default="trpo")
     parser.add_argument("--num-envs", type=int, default=8)
     parser.add_argument("--max-steps", type=int, default=500_000, help="cap on training env steps")

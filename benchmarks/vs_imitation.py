@@ -1,8 +1,16 @@
-"""Our GAIL and GAIL+SIMILE against HumanCompatibleAI `imitation`'s GAIL, on CartPole, same CPU, one run.
+"""Our GAIL and GAIL+SIMILE against HumanCompatibleAI `imitation`'s GAIL, same CPU, one run.
 
     python benchmarks/vs_imitation.py                     # both sides -> results/vs_imitation_cpu.json
     python benchmarks/vs_imitation.py --sides ours         # our side only
     python benchmarks/vs_imitation.py --quick              # smoke run, tiny caps -> /tmp/vs_imitation_quick.json
+    python benchmarks/vs_imitation.py --task hopper --demos hopper.npz --num-envs 64 --max-seconds 900
+                                                         # -> results/vs_imitation_hopper_cpu.json
+
+Hopper: ours on our MJX `hopper` (Brax's model on the MJX backend, run by XLA on this CPU), theirs on
+gymnasium's `Hopper-v4` (the same model, observations and reward, integrated by MuJoCo's C library;
+see `imitation_gail.py`), both from the same K = 25 expert trajectories of `--demos`; their TRPO
+collects as many env steps per round as our iteration (`--num-envs` x `--rollout-length`).
+The rest of this docstring describes the CartPole defaults.
 
 Both sides learn from the same expert trajectories (by default all K = 10 of the shipped
 `simile_jax/assets/demos/cartpole.npz`; `--demo-split train` uses the 7 that `simile-jax train`
@@ -52,7 +60,8 @@ TORCH_REQUIREMENT = "torch==2.13.0"
 VENV_REQUIREMENTS = ("imitation==1.0.1", "stable-baselines3==2.2.1", "sb3-contrib==2.2.1", "numpy<2")
 VENV_CHECK = "import torch, imitation, stable_baselines3, sb3_contrib, gymnasium"
 THEIR_SCRIPT = os.path.join(HERE, "imitation_gail.py")
-TASK = "cartpole"
+# our task -> (gymnasium id, episode length) of the same task on imitation's side
+THEIR_ENVS = {"cartpole": ("CartPole-v1", 200), "hopper": ("Hopper-v4", 1000)}
 
 
 def _venv_works(python: str) -> bool:
@@ -92,10 +101,10 @@ def venv_versions(python: str) -> dict:
 # Our side
 
 
-def load_demos(split: str):
+def load_demos(task: str, split: str, path: str | None = None):
     from simile_jax import assets, data
 
-    demos = data.load_demos(assets.demos_path(TASK))
+    demos = data.load_demos(path or assets.demos_path(task), task=task)
     if split == "all":
         return demos, list(range(demos.num_trajectories))
     train_idx, _ = data.split_indices(demos.num_trajectories)
@@ -109,9 +118,10 @@ def run_ours(method: str, demos, args, seeds: int = 1, log=print) -> dict:
 
     from simile_jax import envs, runner, train
 
-    env = envs.make(TASK)
-    config = runner.config_for(TASK, method, env, demos, eval_every=args.eval_every, num_iterations=args.iterations,
-                               eval_episodes=args.eval_episodes)
+    env = envs.make(args.task)
+    config = runner.config_for(args.task, method, env, demos, eval_every=args.eval_every,
+                               num_iterations=args.iterations, eval_episodes=args.eval_episodes,
+                               num_envs=args.num_envs, rollout_length=args.rollout_length)
     trainer = train.make_trainer(config, env, demos)
 
     def block(state):
@@ -170,7 +180,7 @@ def run_ours(method: str, demos, args, seeds: int = 1, log=print) -> dict:
     final = curve[-1]["return_mean"] if curve else None
     out = {
         "side": "ours", "method": method, "seeds": seeds, "vmapped": seeds > 1, "seed": args.seed,
-        "algorithm": f"simile_jax {method} (TRPO generator)", "env": f"simile_jax envs.make({TASK!r})",
+        "algorithm": f"simile_jax {method} (TRPO generator)", "env": f"simile_jax envs.make({args.task!r})",
         "num_demo_trajectories": int(demos.num_trajectories), "expert_score": float(expert),
         "random_score": float(random), "fraction": fraction,
         "threshold_return": float(random + fraction * (expert - random)),
@@ -208,10 +218,14 @@ def run_ours(method: str, demos, args, seeds: int = 1, log=print) -> dict:
 # Their side
 
 
-def run_theirs(python: str, generator: str, demo_indices, args, log=print) -> dict:
+def run_theirs(python: str, generator: str, demo_indices, demos_path: str, steps_per_round: int, args,
+               log=print) -> dict:
+    env_id, episode_length = THEIR_ENVS[args.task]
     with tempfile.TemporaryDirectory() as tmp:
         out = os.path.join(tmp, f"{generator}.json")
         cmd = [python, THEIR_SCRIPT, "--generator", generator, "--num-envs", str(args.their_num_envs),
+               "--demos", demos_path, "--env-id", env_id, "--episode-length", str(episode_length),
+               "--steps-per-round", str(steps_per_round),
                "--max-steps", str(args.their_max_steps), "--max-seconds", str(args.max_seconds),
                "--eval-every-steps", str(args.their_eval_every_steps), "--eval-episodes", str(args.eval_episodes),
                "--fraction", str(args.fraction), "--seed", str(args.seed), "--threads", str(args.their_threads),
@@ -283,6 +297,10 @@ def summary_lines(ours: list[dict], theirs: list[dict]) -> list[str]:
 
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--task", choices=sorted(THEIR_ENVS), default="cartpole")
+    parser.add_argument("--demos", default=None, help="demo file (default: the shipped one; required for hopper)")
+    parser.add_argument("--num-envs", type=int, default=None, help="our envs per iteration (default: the task's)")
+    parser.add_argument("--rollout-length", type=int, default=None, help="our steps per env per iteration")
     parser.add_argument("--sides", nargs="+", choices=["ours", "theirs"], default=["ours", "theirs"])
     parser.add_argument("--methods", nargs="+", default=["gail", "gail+simile"], help="our methods")
     parser.add_argument("--generators", nargs="+", choices=["ppo", "trpo"], default=["ppo", "trpo"],
@@ -311,22 +329,32 @@ def main(argv=None):
 
     from simile_jax import methods
 
-    defaults = methods.TASK_DEFAULTS[TASK]
+    defaults = methods.TASK_DEFAULTS[args.task]
     if args.quick:
         args.iterations = args.iterations or 2
         args.their_max_steps = min(args.their_max_steps, 10_000)
         args.max_seconds = min(args.max_seconds, 60.0)
     args.iterations = args.iterations or defaults.num_iterations
+    name = "vs_imitation" if args.task == "cartpole" else f"vs_imitation_{args.task}"
     out = args.out or ("/tmp/vs_imitation_quick.json" if args.quick else
-                       os.path.join(HERE, "results", "vs_imitation_cpu.json"))
+                       os.path.join(HERE, "results", f"{name}_cpu.json"))
+    if args.demos is None and args.task != "cartpole":
+        parser.error(f"--demos is required for {args.task} (no demonstrations are shipped for it)")
+    from simile_jax import assets
 
-    demos, indices = load_demos(args.demo_split)
+    demos_path = os.path.abspath(args.demos or assets.demos_path(args.task))
+    demos, indices = load_demos(args.task, args.demo_split, demos_path)
+    steps_per_round = ((args.num_envs or defaults.num_envs) * (args.rollout_length or defaults.rollout_length))
     python = theirs_versions = None
     if "theirs" in args.sides:
         python = ensure_venv(args.venv)
         theirs_versions = venv_versions(python)
     ours, theirs = [], []
-    settings = {"task": TASK, "demo_split": args.demo_split, "demo_indices": indices, "fraction": args.fraction,
+    settings = {"task": args.task, "demos": os.path.relpath(demos_path, ROOT), "their_env": THEIR_ENVS[args.task],
+                "our_num_envs": args.num_envs or defaults.num_envs,
+                "our_rollout_length": args.rollout_length or defaults.rollout_length,
+                "their_trpo_steps_per_round": steps_per_round, "demo_split": args.demo_split,
+                "demo_indices": indices, "fraction": args.fraction,
                 "seed": args.seed, "quick": args.quick, "max_seconds": args.max_seconds,
                 "our_iterations": args.iterations, "our_eval_every": args.eval_every,
                 "eval_episodes": args.eval_episodes, "their_max_steps": args.their_max_steps,
@@ -351,7 +379,7 @@ def main(argv=None):
     if "theirs" in args.sides:
         for generator in args.generators:
             print(f"theirs: imitation GAIL + {generator.upper()}", flush=True)
-            theirs.append(run_theirs(python, generator, indices, args))
+            theirs.append(run_theirs(python, generator, indices, demos_path, steps_per_round, args))
             save()
     save()
     print("\n".join(summary_lines(ours, theirs)))

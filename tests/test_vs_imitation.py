@@ -106,3 +106,19 @@ def test_ratios_and_summary():
     assert r[1]["time_to_threshold"] is None and r[1]["env_steps_per_second"] == 10.0
     lines = vs_imitation.summary_lines(ours, theirs)
     assert len(lines) == 5 and "never" in lines[4] and "3/4 reached" in lines[2]
+
+
+def test_trpo_settings_for_another_batch():
+    """Hopper: their TRPO round is our iteration's env steps; the discriminator's expert batch is at
+    most one round (25 hopper trajectories hold 25,000 transitions)."""
+    s = imitation_gail.settings_for("trpo", num_envs=8, demo_transitions=25_000, steps_per_round=64 * 50)
+    assert s["steps_per_round"] == 3200 and s["rl_kwargs"]["n_steps"] == 400
+    assert s["gail_kwargs"]["demo_batch_size"] == 3200 == s["gail_kwargs"]["gen_replay_buffer_capacity"]
+    assert imitation_gail.settings_for("trpo", 8)["gail_kwargs"]["demo_batch_size"] == 2000  # CartPole: all
+
+
+def test_hopper_needs_a_demo_file(capsys):
+    with pytest.raises(SystemExit) as e:
+        vs_imitation.main(["--task", "hopper", "--sides", "ours"])
+    assert e.value.code == 2 and "--demos is required for hopper" in capsys.readouterr().err
+    assert vs_imitation.THEIR_ENVS["hopper"] == ("Hopper-v4", 1000)
