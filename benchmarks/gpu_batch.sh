@@ -9,7 +9,9 @@ set -u
 OUT=${OUT:-/tmp/out}
 mkdir -p "$OUT"
 TT="python3 benchmarks/train_throughput.py --iterations 1 --repeats 2"
-run() { local t=$1; shift; echo "+ $*"; timeout "$t" "$@" 2>&1 | grep -v "Failed to import\|^WARNING" | tail -20; }
+# each output line stamped with the time it came (to see where a process's start-up goes)
+run() { local t=$1; shift; echo "$(date +%T) + $*"; timeout "$t" "$@" 2>&1 | grep --line-buffered -v "Failed to import\|^WARNING" \
+        | while IFS= read -r line; do echo "$(date +%T) $line"; done | tail -20; }
 case "${1:-A}" in
 A)  # issues 3, 4, 6: every method at 16K hopper envs with the Gauss-Newton Fisher product, one process
     run 420 $TT --tasks hopper --methods rl rl+lstm gail gail+lstm-policy irl irl+simile --num-envs 16384 \
@@ -34,6 +36,11 @@ C2) # issue 6: how cost grows with the rollout length and the LSTM width
     for H in 50 200; do
         run 140 $TT --tasks hopper --methods gail+simile --num-envs 16384 --hidden-size $H --out "$OUT/train_H$H.json"
     done
+    ;;
+H)  # issue 6: our side of the Hopper comparison with imitation, on the H100 (demos carried in
+    # experiments/demos/hopper.npz). Capped at 150 training seconds per method; time to 90% or never.
+    run 540 python3 benchmarks/vs_imitation.py --task hopper --demos experiments/demos/hopper.npz --sides ours \
+        --eval-every 10 --max-seconds 150 --verbose --out "$OUT/vs_imitation_hopper_h100.json"
     ;;
 E)  # issue 5: a MuJoCo expert by TRPO and its demonstrations: bash gpu_batch.sh E TASK ITERATIONS [TIMEOUT].
     # The expert ends as $OUT/expert_TASK.tar (policy + evaluation.json) and $OUT/TASK.npz (K demos).
