@@ -19,6 +19,9 @@ A)  # issues 3, 4, 6: every method at 16K hopper envs with the Gauss-Newton Fish
     run 150 $TT --tasks hopper --methods rl+lstm gail+simile --num-envs 16384 --lstm-unroll 10 \
         --out "$OUT/train_unroll10.json"
     ;;
+A3) # issues 3, 4 alone (when device time is short): the rows they still lack, one process
+    run 330 $TT --tasks hopper --methods rl rl+lstm irl+simile --num-envs 16384 --out "$OUT/train_16k.json"
+    ;;
 B)  # issues 3, 6: ant rows and the raw env limits they are read against
     run 250 python3 benchmarks/env_throughput.py --tasks hopper ant --batch-sizes 4096 16384 --raw \
         --out "$OUT/env_throughput_h100.json"
