@@ -244,9 +244,10 @@ def cmd_expert(args) -> None:
     print(json.dumps({k: evaluation[k] for k in ("task", "episodes", "return_mean", "return_std")}))
 
 
-def evaluate_in_gymnasium(policy, params, obs_stats, env_id: str, episodes: int, seed: int, max_steps=None,
-                          deterministic=False):
-    """True returns of the policy in gymnasium's own environment `env_id` (numpy loop)."""
+def evaluate_in_gymnasium(policy, params, obs_stats, meta: dict, env_id: str, episodes: int, seed: int,
+                          max_steps=None, deterministic=False):
+    """True returns of the policy in gymnasium's own environment `env_id` (numpy loop); `meta` is the
+    policy's policy.json (its observation and action sizes must match the env's spaces)."""
     import gymnasium
     import jax
     import jax.numpy as jnp
@@ -255,10 +256,26 @@ def evaluate_in_gymnasium(policy, params, obs_stats, env_id: str, episodes: int,
     from simile_jax import normalizer
 
     kwargs = {"max_episode_steps": max_steps} if max_steps else {}
-    genv = gymnasium.make(env_id, **kwargs)
+    try:
+        genv = gymnasium.make(env_id, **kwargs)
+    except gymnasium.error.DependencyNotInstalled as err:
+        raise UsageError(f"gymnasium:{env_id} needs packages that are not installed ({err}); "
+                         f"install them with `pip install 'simile-jax[gymnasium-mujoco]'`") from None
+    except gymnasium.error.Error as err:
+        raise UsageError(f"gymnasium cannot make {env_id!r}: {err}") from None
+    obs_size, action_size, discrete = meta["observation_size"], meta["action_size"], policy.distribution.discrete
+    space = genv.action_space
+    if discrete:
+        act_ok = isinstance(space, gymnasium.spaces.Discrete) and space.n == action_size
+    else:
+        act_ok = isinstance(space, gymnasium.spaces.Box) and space.shape == (action_size,)
+    if genv.observation_space.shape != (obs_size,) or not act_ok:
+        genv.close()
+        raise UsageError(f"the policy sees {obs_size} observations and has {action_size} "
+                         f"{'discrete' if discrete else 'continuous'} actions; gymnasium:{env_id} has observations "
+                         f"of shape {genv.observation_space.shape} and actions {space}")
     step = jax.jit(policy.step)
     key = jax.random.key(seed)
-    discrete = policy.distribution.discrete
     returns = []
     for episode in range(episodes):
         obs, _ = genv.reset(seed=seed + episode)
@@ -290,7 +307,7 @@ def cmd_eval(args) -> None:
     policy, params, stats, meta = policy_io.load_policy(args.policy)
     if args.env.startswith("gymnasium:"):
         env_id = args.env.split(":", 1)[1]
-        returns = evaluate_in_gymnasium(policy, params, stats, env_id, args.episodes, args.seed, args.max_steps,
+        returns = evaluate_in_gymnasium(policy, params, stats, meta, env_id, args.episodes, args.seed, args.max_steps,
                                         args.deterministic)
     else:
         overrides = {"episode_length": args.max_steps} if args.max_steps else {}

@@ -306,3 +306,51 @@ def test_shipped_demos_of_another_task(capsys, tmp_path):
         pytest.skip("no shipped acrobot demos")
     run_error(capsys, train_args(acrobot, tmp_path / "out"), "acrobot", "another environment")
     assert not (tmp_path / "out").exists()
+
+
+def test_eval_in_gymnasium_of_the_shipped_cartpole_expert(capsys):
+    from simile_jax import assets
+
+    capsys.readouterr()
+    status = cli.main(["eval", "--policy", str(assets.expert_path("cartpole")), "--env", "gymnasium:CartPole-v1",
+                       "--max-steps", "200", "--episodes", "3", "--deterministic"])
+    out, _ = capsys.readouterr()
+    assert status == 0
+    result = json.loads(out.strip().splitlines()[-1])
+    assert result["env"] == "gymnasium:CartPole-v1" and result["return_mean"] == 200.0
+
+
+@pytest.fixture
+def hopper_policy_dir(tmp_path):
+    """A random MLP policy of hopper's sizes (11 observations, 3 continuous actions)."""
+    policy = networks.make_policy("mlp", 11, 3, False, hidden_size=8)
+    return policy_io.save_policy(tmp_path / "hopper", policy.init(jax.random.key(0)), normalizer.init_stats(11),
+                                 task="hopper", kind="mlp", hidden_size=8, observation_size=11, action_size=3,
+                                 discrete=False)
+
+
+def test_eval_in_gymnasium_mujoco(capsys, hopper_policy_dir):
+    """A continuous policy runs in gymnasium's own MuJoCo Hopper (the reference for our MJX hopper)."""
+    capsys.readouterr()
+    status = cli.main(["eval", "--policy", str(hopper_policy_dir), "--env", "gymnasium:Hopper-v5", "--episodes", "2"])
+    out, _ = capsys.readouterr()
+    assert status == 0
+    result = json.loads(out.strip().splitlines()[-1])
+    assert result["episodes"] == 2 and np.isfinite(result["return_mean"]) and result["return_mean"] > 0
+
+
+def test_eval_in_gymnasium_errors(capsys, monkeypatch, policy_dir, hopper_policy_dir):
+    import gymnasium
+
+    run_error(capsys, ["eval", "--policy", policy_dir, "--env", "gymnasium:Hopper-v5"],
+              "the policy sees 4 observations and has 2 discrete actions; gymnasium:Hopper-v5 has observations "
+              "of shape (11,)")
+    run_error(capsys, ["eval", "--policy", hopper_policy_dir, "--env", "gymnasium:Hopper-v0"],
+              "gymnasium cannot make 'Hopper-v0'")
+
+    def missing(*args, **kwargs):
+        raise gymnasium.error.DependencyNotInstalled("No module named 'imageio'")
+
+    monkeypatch.setattr(gymnasium, "make", missing)
+    run_error(capsys, ["eval", "--policy", hopper_policy_dir, "--env", "gymnasium:Hopper-v5"],
+              "pip install 'simile-jax[gymnasium-mujoco]'")
