@@ -1,4 +1,5 @@
-"""Files shipped with the package: classic-control experts and their K = 10 demonstrations."""
+"""Files shipped with the package: experts (classic control and hopper) and the classic tasks' K = 10
+demonstrations."""
 
 from __future__ import annotations
 

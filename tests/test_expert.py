@@ -1,10 +1,12 @@
 """Demonstrations of partially observed tasks from a full-state expert (expert.sample_demos)."""
 
+import json
+
 import jax
 import numpy as np
 import pytest
 
-from simile_jax import assets, data, envs, expert, policy_io
+from simile_jax import assets, cli, data, envs, expert, policy_io
 
 
 @pytest.fixture(scope="module")
@@ -78,3 +80,16 @@ def test_cli_expert_trains_saves_and_records_its_settings(tmp_path, capsys):
     assert evaluation["episodes"] == 4 and np.isfinite(evaluation["return_mean"])
     _, _, _, meta = policy_io.load_policy(out, task="cartpole")
     assert meta["max_kl"] == 0.02 and meta["trained_by"] == "trpo"
+
+
+def test_shipped_hopper_expert_in_gymnasium(capsys):
+    """The shipped MJX hopper expert loads and hops in gymnasium's own MuJoCo Hopper (no MJX compile):
+    its evaluation.json says 1487 +- 77 with the mean action over 20 episodes."""
+    expert = assets.expert_path("hopper")
+    meta = json.loads((expert / "evaluation.json").read_text())
+    assert meta["task"] == "hopper" and meta["episodes"] >= 50 and meta["return_mean"] > 2000
+    capsys.readouterr()
+    status = cli.main(["eval", "--policy", str(expert), "--env", "gymnasium:Hopper-v5", "--episodes", "2",
+                       "--deterministic"])
+    assert status == 0
+    assert json.loads(capsys.readouterr().out.strip().splitlines()[-1])["return_mean"] > 1000
