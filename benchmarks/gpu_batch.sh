@@ -47,14 +47,12 @@ H)  # issue 6: our side of the Hopper comparison with imitation, on the H100 (de
     ;;
 E)  # issue 5: a MuJoCo expert by TRPO and its demonstrations: bash gpu_batch.sh E TASK ITERATIONS [TIMEOUT].
     # The expert ends as $OUT/expert_TASK.tar (policy + evaluation.json) and $OUT/TASK.npz (K demos).
-    # Resumable: the same command on the same warm machine resumes from /tmp/experts/TASK/checkpoints
-    # (or from experts_in/expert_TASK.tar, if one was carried).
+    # Resumable: the same command on the same warm machine resumes from /tmp/experts/TASK/checkpoints.
     task=${2:-hopper}; iterations=${3:-250}; dir=/tmp/experts/$task; resume=
     mkdir -p /tmp/experts
     # Checkpoints hold the 4,096 MJX env states (about 180 MB for hopper), more than $OUT returns, so
     # a resume across commands works only on the same warm machine, from /tmp/experts.
-    if [ -d "$dir/checkpoints" ]; then resume=--resume
-    elif [ -f "experts_in/expert_$task.tar" ]; then tar -xf "experts_in/expert_$task.tar" -C /tmp/experts; resume=--resume; fi
+    if [ -d "$dir/checkpoints" ]; then resume=--resume; fi
     run "${4:-480}" python3 -m simile_jax.cli expert --env "$task" --out "$dir" --iterations "$iterations" --eval-every 50 \
         --max-kl 0.02 --eval-episodes 50 $resume
     if [ -f "$dir/policy.json" ]; then  # finished: the policy alone (MJX env states make checkpoints large)

@@ -101,10 +101,10 @@ def venv_versions(python: str) -> dict:
 # Our side
 
 
-def load_demos(task: str, split: str, path: str | None = None):
-    from simile_jax import assets, data
+def load_demos(path: str, task: str, split: str):
+    from simile_jax import data
 
-    demos = data.load_demos(path or assets.demos_path(task), task=task)
+    demos = data.load_demos(path, task=task)
     if split == "all":
         return demos, list(range(demos.num_trajectories))
     train_idx, _ = data.split_indices(demos.num_trajectories)
@@ -335,6 +335,8 @@ def main(argv=None):
         args.their_max_steps = min(args.their_max_steps, 10_000)
         args.max_seconds = min(args.max_seconds, 60.0)
     args.iterations = args.iterations or defaults.num_iterations
+    args.num_envs = args.num_envs or defaults.num_envs
+    args.rollout_length = args.rollout_length or defaults.rollout_length
     name = "vs_imitation" if args.task == "cartpole" else f"vs_imitation_{args.task}"
     out = args.out or ("/tmp/vs_imitation_quick.json" if args.quick else
                        os.path.join(HERE, "results", f"{name}_cpu.json"))
@@ -343,16 +345,15 @@ def main(argv=None):
     from simile_jax import assets
 
     demos_path = os.path.abspath(args.demos or assets.demos_path(args.task))
-    demos, indices = load_demos(args.task, args.demo_split, demos_path)
-    steps_per_round = ((args.num_envs or defaults.num_envs) * (args.rollout_length or defaults.rollout_length))
+    demos, indices = load_demos(demos_path, args.task, args.demo_split)
+    steps_per_round = args.num_envs * args.rollout_length  # their TRPO round = our iteration
     python = theirs_versions = None
     if "theirs" in args.sides:
         python = ensure_venv(args.venv)
         theirs_versions = venv_versions(python)
     ours, theirs = [], []
     settings = {"task": args.task, "demos": os.path.relpath(demos_path, ROOT), "their_env": THEIR_ENVS[args.task],
-                "our_num_envs": args.num_envs or defaults.num_envs,
-                "our_rollout_length": args.rollout_length or defaults.rollout_length,
+                "our_num_envs": args.num_envs, "our_rollout_length": args.rollout_length,
                 "their_trpo_steps_per_round": steps_per_round, "demo_split": args.demo_split,
                 "demo_indices": indices, "fraction": args.fraction,
                 "seed": args.seed, "quick": args.quick, "max_seconds": args.max_seconds,
