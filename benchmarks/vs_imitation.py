@@ -32,7 +32,11 @@ slower in our smoke runs). Ratios are ours / theirs: below 1 for times means our
 above 1 for env steps/s means ours is faster.
 
 `--vmap-seeds N` adds, per method, N seeds `vmap`-ed in one program (what our design is for):
-its env steps/s over all seeds and each seed's time to 90%.
+its env steps/s over all seeds and each seed's time to 90%. `--fisher-fractions 1 0.1` runs our
+methods once per value of `TrainConfig.fisher_fraction`: the share of envs whose steps enter
+TRPO's Fisher-vector products (1: all, our default; 0.1: the GAIL paper's code,
+`subsample_hvp_frac=.1`). sb3-contrib's TRPO has no counterpart: its `sub_sampling_factor`
+thins the whole batch (gradient and line search too), so their side keeps its default of 1.
 """
 
 from __future__ import annotations
@@ -111,8 +115,9 @@ def load_demos(path: str, task: str, split: str):
     return demos.take(train_idx), [int(i) for i in train_idx]
 
 
-def run_ours(method: str, demos, args, seeds: int = 1, log=print) -> dict:
-    """One run of `method` (one seed, or `seeds` vmapped), timed per evaluation block."""
+def run_ours(method: str, demos, args, seeds: int = 1, fisher_fraction: float = 1.0, log=print) -> dict:
+    """One run of `method` (one seed, or `seeds` vmapped), timed per evaluation block; TRPO's
+    Fisher-vector products over `fisher_fraction` of the envs."""
     import jax
     import numpy as np
 
@@ -121,7 +126,8 @@ def run_ours(method: str, demos, args, seeds: int = 1, log=print) -> dict:
     env = envs.make(args.task)
     config = runner.config_for(args.task, method, env, demos, eval_every=args.eval_every,
                                num_iterations=args.iterations, eval_episodes=args.eval_episodes,
-                               num_envs=args.num_envs, rollout_length=args.rollout_length)
+                               num_envs=args.num_envs, rollout_length=args.rollout_length,
+                               fisher_fraction=fisher_fraction)
     trainer = train.make_trainer(config, env, demos)
 
     def block(state):
@@ -163,8 +169,8 @@ def run_ours(method: str, demos, args, seeds: int = 1, log=print) -> dict:
                       "train_seconds": train_seconds, "return_mean": mean.tolist() if seeds > 1 else float(mean[0]),
                       "return_std": returns.std(axis=1).tolist() if seeds > 1 else float(returns.std())})
         if args.verbose:
-            log(f"  {method} x{seeds}: it {(b + 1) * config.eval_every:4d}  {train_seconds:7.1f} s  "
-                f"return {np.mean(mean):7.2f}")
+            log(f"  {_label(method, fisher_fraction)} x{seeds}: it {(b + 1) * config.eval_every:4d}  "
+                f"{train_seconds:7.1f} s  return {np.mean(mean):7.2f}")
         if train_seconds >= args.max_seconds:
             break
         if args.stop_at_threshold and normalized(mean, config.expert_score, config.random_score).min() >= args.fraction:
@@ -179,7 +185,8 @@ def run_ours(method: str, demos, args, seeds: int = 1, log=print) -> dict:
     crossing = per_seed[0] if seeds == 1 else None
     final = curve[-1]["return_mean"] if curve else None
     out = {
-        "side": "ours", "method": method, "seeds": seeds, "vmapped": seeds > 1, "seed": args.seed,
+        "side": "ours", "method": method, "label": _label(method, fisher_fraction), "fisher_fraction": fisher_fraction,
+        "seeds": seeds, "vmapped": seeds > 1, "seed": args.seed,
         "algorithm": f"simile_jax {method} (TRPO generator)", "env": f"simile_jax envs.make({args.task!r})",
         "num_demo_trajectories": int(demos.num_trajectories), "expert_score": float(expert),
         "random_score": float(random), "fraction": fraction,
@@ -252,6 +259,10 @@ def run_theirs(python: str, generator: str, demo_indices, demos_path: str, steps
 # ---------------------------------------------------------------------------------------------
 
 
+def _label(method: str, fisher_fraction: float) -> str:
+    return method if fisher_fraction == 1.0 else f"{method} (Fisher on {fisher_fraction:g} of envs)"
+
+
 def _ratio(a, b):
     return a / b if a is not None and b else None
 
@@ -264,7 +275,7 @@ def ratios(ours: list[dict], theirs: list[dict]) -> list[dict]:
             continue
         for t in theirs:
             out.append({
-                "ours": o["method"], "theirs": t["algorithm"],
+                "ours": o.get("label", o["method"]), "theirs": t["algorithm"],
                 "time_to_threshold": _ratio(o["time_to_threshold_seconds"], t["time_to_threshold_seconds"]),
                 "time_to_threshold_with_compile": _ratio(o["time_to_threshold_with_compile_seconds"],
                                                          t["time_to_threshold_seconds"]),
@@ -281,7 +292,7 @@ def _fmt(x, spec):
 def summary_lines(ours: list[dict], theirs: list[dict]) -> list[str]:
     lines = [f"{'run':34s} {'steps/s':>9s} {'to 90% (s)':>10s} {'+compile':>9s} {'steps to 90%':>12s} {'final':>7s}"]
     for r in ours + theirs:
-        name = (f"ours {r['method']}" + (f" x{r['seeds']} vmapped" if r["seeds"] > 1 else "")
+        name = (f"ours {r.get('label', r.get('method'))}" + (f" x{r['seeds']} vmapped" if r["seeds"] > 1 else "")
                 if r["side"] == "ours" else r["algorithm"])
         if r.get("seeds", 1) > 1:
             lines.append(f"{name:34s} {_fmt(r['env_steps_per_second'], '9.0f')} "
@@ -301,6 +312,8 @@ def main(argv=None):
     parser.add_argument("--demos", default=None, help="demo file (default: the shipped one; required for hopper)")
     parser.add_argument("--num-envs", type=int, default=None, help="our envs per iteration (default: the task's)")
     parser.add_argument("--rollout-length", type=int, default=None, help="our steps per env per iteration")
+    parser.add_argument("--fisher-fractions", nargs="+", type=float, default=[1.0],
+                        help="our runs for each share of envs in TRPO's Fisher-vector products (GAIL's code: 0.1)")
     parser.add_argument("--sides", nargs="+", choices=["ours", "theirs"], default=["ours", "theirs"])
     parser.add_argument("--methods", nargs="+", default=["gail", "gail+simile"], help="our methods")
     parser.add_argument("--generators", nargs="+", choices=["ppo", "trpo"], default=["ppo", "trpo"],
@@ -369,14 +382,15 @@ def main(argv=None):
                       note="smoke run (--quick): not a measurement" if args.quick else None)
 
     if "ours" in args.sides:
-        for method in args.methods:
-            print(f"ours: {method}", flush=True)
-            ours.append(run_ours(method, demos, args))
-            save()
-            if args.vmap_seeds > 1:
-                print(f"ours: {method}, {args.vmap_seeds} seeds vmapped", flush=True)
-                ours.append(run_ours(method, demos, args, seeds=args.vmap_seeds))
+        for fisher_fraction in args.fisher_fractions:
+            for method in args.methods:
+                print(f"ours: {_label(method, fisher_fraction)}", flush=True)
+                ours.append(run_ours(method, demos, args, fisher_fraction=fisher_fraction))
                 save()
+                if args.vmap_seeds > 1:
+                    print(f"ours: {_label(method, fisher_fraction)}, {args.vmap_seeds} seeds vmapped", flush=True)
+                    ours.append(run_ours(method, demos, args, seeds=args.vmap_seeds, fisher_fraction=fisher_fraction))
+                    save()
     if "theirs" in args.sides:
         for generator in args.generators:
             print(f"theirs: imitation GAIL + {generator.upper()}", flush=True)

@@ -62,6 +62,13 @@ def _positive_float(text):
     return value
 
 
+def _fraction(text):
+    value = float(text)
+    if not 0 < value <= 1:
+        raise argparse.ArgumentTypeError(f"must be a number in (0, 1], got {text}")
+    return value
+
+
 def _build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="simile-jax", description=__doc__.split("\n\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -123,6 +130,8 @@ def _build_parser() -> argparse.ArgumentParser:
     p.add_argument("--hidden-size", type=_positive_int, default=None, help="units per hidden layer")
     p.add_argument("--eval-every", type=_positive_int, default=None, help="iterations between evaluations")
     p.add_argument("--eval-episodes", type=_positive_int, default=None, help="episodes per evaluation")
+    p.add_argument("--fisher-fraction", type=_fraction, default=None,
+                   help="share of the envs in TRPO's Fisher-vector products (1: all; the GAIL paper's code: 0.1)")
     p.add_argument("--overwrite", action="store_true")
     _checkpoint_options(p)
     _devices_option(p)
@@ -365,7 +374,7 @@ def cmd_train(args) -> None:
                                          resume=args.resume, devices=mesh, num_iterations=args.iterations,
                                          num_envs=args.num_envs, rollout_length=args.rollout_length,
                                          hidden_size=args.hidden_size, eval_every=args.eval_every,
-                                         eval_episodes=args.eval_episodes)
+                                         eval_episodes=args.eval_episodes, fisher_fraction=args.fisher_fraction)
     print(json.dumps({k: summary[k] for k in ("task", "method", "seeds", "final_return")}))
 
 

@@ -117,6 +117,13 @@ def rollout(
     return jax.lax.scan(body, state, jax.random.split(key, num_steps))
 
 
+def select_envs(indices: jax.Array, carry, time_major):
+    """The envs `indices` [K] of a rollout: `carry` (leaves `[B, ...]`) and `time_major` (leaves
+    `[T, B, ...]`) cut to `K` envs, each kept env's carry still beside its own sequence."""
+    carry = jax.tree.map(lambda x: jnp.take(x, indices, axis=0), carry)
+    return carry, jax.tree.map(lambda x: jnp.take(x, indices, axis=1), time_major)
+
+
 def mean_completed_return(traj: Trajectory) -> tuple[jax.Array, jax.Array]:
     """Mean true return of the episodes that ended inside the rollout, and how many did (NaN if none)."""
     count = jnp.sum(traj.done)

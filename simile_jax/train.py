@@ -62,6 +62,10 @@ class TrainConfig:
     value_minibatches: int = _static(4)  # minibatches per pass
     classifier_steps: int = _static(5)  # optimiser steps of the discriminator / reward net per iteration
     cg_iters: int = _static(10)  # conjugate-gradient iterations of TRPO
+    # share of the B envs whose steps enter TRPO's Fisher-vector products (a random subset of whole
+    # env sequences each iteration; the GAIL paper's code uses 0.1 of the samples). The gradient and
+    # the line search always use the whole batch.
+    fisher_fraction: float = _static(1.0)
     backtrack_iters: int = _static(10)  # line-search steps of TRPO
     gamma: float = 0.99  # discount
     gae_lambda: float = 0.97  # GAE lambda
@@ -95,6 +99,8 @@ def validate_config(config: TrainConfig) -> None:
                  "value_epochs", "value_minibatches", "classifier_steps", "cg_iters", "backtrack_iters"):
         if int(getattr(config, name)) < 1:
             raise ValueError(f"{name} must be >= 1, got {getattr(config, name)}")
+    if not 0.0 < float(config.fisher_fraction) <= 1.0:
+        raise ValueError(f"fisher_fraction must be in (0, 1], got {config.fisher_fraction}")
     if config.num_iterations % config.eval_every:
         raise ValueError(f"num_iterations ({config.num_iterations}) must be a multiple of eval_every "
                          f"({config.eval_every})")
@@ -257,6 +263,7 @@ def make_trainer(config: TrainConfig, env, demos=None, mesh: jax.sharding.Mesh |
     trpo_config = trpo.TRPOConfig(max_kl=cfg.max_kl, cg_iters=cfg.cg_iters, cg_damping=cfg.cg_damping,
                                   backtrack_iters=cfg.backtrack_iters)
     B, T = cfg.num_envs, cfg.rollout_length
+    fisher_envs = fisher_env_count(cfg.fisher_fraction, B)
     dist = policy.distribution
 
     learner = None
@@ -334,7 +341,17 @@ def make_trainer(config: TrainConfig, env, demos=None, mesh: jax.sharding.Mesh |
         def mean_kl(params):
             return jnp.mean(dist.kl(old_dist, dist_params_of(params)))
 
-        fvp = trpo.make_gauss_newton_fvp(dist_params_of, lambda d: jnp.mean(dist.kl(old_dist, d)),
+        carry_f, (obs_f, prev_action_f, reset_f, old_dist_f) = start_carry, (obs_n, traj.prev_action, traj.reset,
+                                                                            old_dist)
+        if fisher_envs < B:  # the Fisher of a random subset of whole env sequences
+            kept = jax.random.permutation(jax.random.fold_in(key_value, 1), B)[:fisher_envs]
+            carry_f, (obs_f, prev_action_f, reset_f, old_dist_f) = rollout.select_envs(
+                kept, start_carry, (obs_n, traj.prev_action, traj.reset, old_dist))
+
+        def fisher_dist_params_of(params):
+            return policy.sequence(params, carry_f, obs_f, prev_action_f, reset_f)
+
+        fvp = trpo.make_gauss_newton_fvp(fisher_dist_params_of, lambda d: jnp.mean(dist.kl(old_dist_f, d)),
                                          state.policy_params, trpo_config.cg_damping)
         policy_params, info = trpo.trpo_step(surrogate, mean_kl, state.policy_params, trpo_config, fvp)
         value_params, value_opt_state, value_loss = trpo.value_regression(
@@ -386,6 +403,11 @@ def make_trainer(config: TrainConfig, env, demos=None, mesh: jax.sharding.Mesh |
         return state, {"train": metrics, "eval": evals}
 
     return Trainer(init=init, iteration=iteration, run=run, evaluate=evaluate)
+
+
+def fisher_env_count(fraction: float, num_envs: int) -> int:
+    """Envs whose steps enter the Fisher-vector products: `fraction` of `num_envs`, at least 1."""
+    return max(1, min(num_envs, round(float(fraction) * num_envs)))
 
 
 def count_nonfinite(tree) -> jax.Array:

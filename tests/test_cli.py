@@ -192,6 +192,12 @@ def test_bad_options(capsys, demos_file, tmp_path):
         train_args(demos_file, tmp_path / "o", "cartpole", "gail", "--iterations", "0"),
         "--iterations",
     )
+    for fraction in ("0", "1.5", "nan"):
+        run_error(
+            capsys,
+            train_args(demos_file, tmp_path / "o", "cartpole", "gail", "--fisher-fraction", fraction),
+            "--fisher-fraction",
+        )
     run_error(capsys, ["frobnicate"], "invalid choice", "frobnicate")
     run_error(capsys, [], "required")
     run_error(

@@ -99,10 +99,26 @@ def test_hyperparameters_are_traced_leaves(env, demos):
     (dict(fusion="vote"), "unknown fusion"), (dict(num_envs=0), "num_envs"),
     (dict(num_iterations=7, eval_every=3), "multiple of eval_every"), (dict(gamma=1.5), "gamma"),
     (dict(max_kl=0.0), "max_kl"), (dict(method="rl", fusion="adaboost"), "adaboost"),
+    (dict(fisher_fraction=0.0), "fisher_fraction"), (dict(fisher_fraction=1.5), "fisher_fraction"),
 ])
 def test_bad_configs_are_refused(env, demos, change, message):
     with pytest.raises(ValueError, match=message):
         train.make_trainer(small_config(**change), env, demos)
+
+
+def test_fisher_fraction_keeps_the_trust_region(env, demos):
+    """A Fisher from a quarter of the envs (2 of 8) still gives steps that the full-batch line search
+    accepts within the KL bound, for the LSTM policy and the MLP; the full default is unchanged."""
+    assert train.fisher_env_count(0.25, 8) == 2 and train.fisher_env_count(0.01, 8) == 1
+    assert train.fisher_env_count(1.0, 8) == 8
+    for switches in (SIMILE, dict(method="gail")):
+        config = small_config(**switches, fisher_fraction=0.25)
+        trainer = train.make_trainer(config, env, demos)
+        state = jax.jit(trainer.init)(jax.random.key(0))
+        _, metrics = jax.jit(lambda s: jax.lax.scan(lambda c, _: trainer.iteration(c), s, None, 3))(state)
+        kl, accepted = np.asarray(metrics["trpo/kl"]), np.asarray(metrics["trpo/accepted"])
+        assert accepted.sum() >= 1, f"{switches}: no step accepted in 3 iterations"
+        assert np.all(kl[accepted > 0] <= float(config.max_kl) * (1 + 1e-4)), kl
 
 
 def test_iterations_to_fraction():

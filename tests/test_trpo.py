@@ -211,6 +211,45 @@ def test_fvp_project_policies_match_hessian(kind, discrete):
     explicit_fisher_check(kl_fn, params, key_v, linearized=False, outputs=(outputs_fn, output_kl_fn))
 
 
+def test_fisher_of_env_subsets_averages_to_the_full_fisher():
+    """`fisher_fraction < 1` (train.py) takes the Fisher of K of B whole env sequences from their start
+    carries (`rollout.select_envs`); over all K-subsets those products average to the full batch's.
+    With random start carries and no reset at t = 0, a carry paired with another env's sequence
+    would break the equality."""
+    import itertools
+
+    from simile_jax import networks, rollout
+
+    T, B, K, OBS_SIZE, A = 3, 4, 2, 3, 2
+    policy = networks.make_policy("lstm", OBS_SIZE, A, False, hidden_size=4)
+    key_p, key_c, key_o, key_a, key_v = jax.random.split(jax.random.key(5), 5)
+    params = policy.init(key_p)
+    carry = jax.tree.map(lambda x: jax.random.normal(key_c, x.shape), policy.initial_carry(B))
+    obs = jax.random.normal(key_o, (T, B, OBS_SIZE))
+    prev_action = jax.random.normal(key_a, (T, B, A))
+    reset = jnp.zeros((T, B))
+    old = policy.sequence(params, carry, obs, prev_action, reset)
+    v = jax.tree.map(lambda x: jax.random.normal(key_v, x.shape), params)
+
+    def fvp_of(carry, obs, prev_action, reset, old):
+        def outputs_fn(p):
+            return policy.sequence(p, carry, obs, prev_action, reset)
+
+        def kl(d):
+            return jnp.mean(policy.distribution.kl(lax.stop_gradient(old), d))
+
+        return ravel_pytree(trpo.make_gauss_newton_fvp(outputs_fn, kl, params, 0.1)(v))[0]
+
+    full = fvp_of(carry, obs, prev_action, reset, old)
+    subsets = [jnp.array(s) for s in itertools.combinations(range(B), K)]
+    means = []
+    for kept in subsets:
+        c, (o, pa, r, d) = rollout.select_envs(kept, carry, (obs, prev_action, reset, old))
+        means.append(fvp_of(c, o, pa, r, d))
+    np.testing.assert_allclose(np.mean(means, axis=0), full, rtol=2e-4, atol=1e-6)
+    assert not np.allclose(means[0], full, rtol=1e-2), "one subset alone should not give the full product"
+
+
 # ---------------------------------------------------------------------------------------------
 # TRPO step on a contextual bandit with a categorical MLP policy.
 # ---------------------------------------------------------------------------------------------

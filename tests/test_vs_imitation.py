@@ -94,18 +94,22 @@ def test_ratios_and_summary():
              "time_to_threshold_with_compile_seconds": 15.0, "steps_to_threshold": 50000,
              "env_steps_per_second": 20000.0, "final_return": 200.0},
             {"side": "ours", "method": "gail", "seeds": 4, "env_steps_per_second": 60000.0,
-             "time_to_threshold_all_seeds_seconds": None, "seeds_reaching_threshold": 3}]
+             "time_to_threshold_all_seeds_seconds": None, "seeds_reaching_threshold": 3},
+            {"side": "ours", "method": "gail", "label": vs_imitation._label("gail", 0.1), "seeds": 1,
+             "time_to_threshold_seconds": 2.0, "time_to_threshold_with_compile_seconds": 12.0,
+             "steps_to_threshold": 50000, "env_steps_per_second": 50000.0, "final_return": 200.0}]
     theirs = [{"side": "imitation", "algorithm": "imitation GAIL + TRPO", "time_to_threshold_seconds": 20.0,
                "steps_to_threshold": 100000, "env_steps_per_second": 5000.0, "final_return": 190.0},
               {"side": "imitation", "algorithm": "imitation GAIL + PPO", "time_to_threshold_seconds": None,
                "steps_to_threshold": None, "env_steps_per_second": 2000.0, "final_return": 100.0}]
     r = vs_imitation.ratios(ours, theirs)
-    assert len(r) == 2  # the vmapped run has no like-for-like partner
+    assert len(r) == 4  # the vmapped run has no like-for-like partner
     assert r[0] == {"ours": "gail", "theirs": "imitation GAIL + TRPO", "time_to_threshold": 0.25,
                     "time_to_threshold_with_compile": 0.75, "steps_to_threshold": 0.5, "env_steps_per_second": 4.0}
     assert r[1]["time_to_threshold"] is None and r[1]["env_steps_per_second"] == 10.0
+    assert r[2]["ours"] == "gail (Fisher on 0.1 of envs)" and r[2]["time_to_threshold"] == 0.1
     lines = vs_imitation.summary_lines(ours, theirs)
-    assert len(lines) == 5 and "never" in lines[4] and "3/4 reached" in lines[2]
+    assert len(lines) == 6 and "never" in lines[5] and "3/4 reached" in lines[2] and "0.1 of envs" in lines[3]
 
 
 def test_trpo_settings_for_another_batch():
