@@ -310,23 +310,27 @@ def make_trainer(config: TrainConfig, env, demos=None, mesh: jax.sharding.Mesh |
         stats = state.obs_stats
         start_state = constrain(state.rollout_state)
         start_carry = start_state.carry
-        rollout_state, traj = rollout.rollout(env, policy, state.policy_params, stats, start_state, key_rollout, T)
+        with jax.named_scope("rollout"):  # scopes name the ops of each stage in profiles
+            rollout_state, traj = rollout.rollout(env, policy, state.policy_params, stats, start_state, key_rollout,
+                                                  T)
         rollout_state = constrain(rollout_state)
         metrics = {}
         if learner is None:
             classifier_state, reward = (), traj.true_reward
         else:
-            classifier_state, reward, cmetrics = learned_reward(state, traj, key_expert)
+            with jax.named_scope("classifier"):
+                classifier_state, reward, cmetrics = learned_reward(state, traj, key_expert)
             metrics.update({f"classifier/{k}": v for k, v in cmetrics.items()})
 
-        obs_n = normalizer.normalize(stats, traj.obs)
-        value_t = value_net.apply(state.value_params, obs_n)
-        next_value_t = value_net.apply(state.value_params, normalizer.normalize(stats, traj.final_obs))
-        terminated = traj.done * (1.0 - traj.truncation)
-        adv = advantages.batched_gae(reward, cfg.gamma * (1.0 - terminated), value_t, next_value_t, traj.done,
-                                     cfg.gae_lambda)
-        targets = advantages.value_targets(adv, value_t)
-        adv_n = (adv - adv.mean()) / (adv.std() + 1e-8)
+        with jax.named_scope("advantages"):
+            obs_n = normalizer.normalize(stats, traj.obs)
+            value_t = value_net.apply(state.value_params, obs_n)
+            next_value_t = value_net.apply(state.value_params, normalizer.normalize(stats, traj.final_obs))
+            terminated = traj.done * (1.0 - traj.truncation)
+            adv = advantages.batched_gae(reward, cfg.gamma * (1.0 - terminated), value_t, next_value_t, traj.done,
+                                         cfg.gae_lambda)
+            targets = advantages.value_targets(adv, value_t)
+            adv_n = (adv - adv.mean()) / (adv.std() + 1e-8)
 
         def dist_params_of(params):
             return policy.sequence(params, start_carry, obs_n, traj.prev_action, traj.reset)
@@ -351,12 +355,14 @@ def make_trainer(config: TrainConfig, env, demos=None, mesh: jax.sharding.Mesh |
         def fisher_dist_params_of(params):
             return policy.sequence(params, carry_f, obs_f, prev_action_f, reset_f)
 
-        fvp = trpo.make_gauss_newton_fvp(fisher_dist_params_of, lambda d: jnp.mean(dist.kl(old_dist_f, d)),
-                                         state.policy_params, trpo_config.cg_damping)
-        policy_params, info = trpo.trpo_step(surrogate, mean_kl, state.policy_params, trpo_config, fvp)
-        value_params, value_opt_state, value_loss = trpo.value_regression(
-            value_net.apply, value_opt, state.value_params, state.value_opt_state,
-            obs_n, targets, key_value, cfg.value_epochs, cfg.value_minibatches)
+        with jax.named_scope("trpo"):
+            fvp = trpo.make_gauss_newton_fvp(fisher_dist_params_of, lambda d: jnp.mean(dist.kl(old_dist_f, d)),
+                                             state.policy_params, trpo_config.cg_damping)
+            policy_params, info = trpo.trpo_step(surrogate, mean_kl, state.policy_params, trpo_config, fvp)
+        with jax.named_scope("value_fit"):
+            value_params, value_opt_state, value_loss = trpo.value_regression(
+                value_net.apply, value_opt, state.value_params, state.value_opt_state,
+                obs_n, targets, key_value, cfg.value_epochs, cfg.value_minibatches)
         true_return, episodes = rollout.mean_completed_return(traj)
         metrics.update({
             "true_return": true_return,

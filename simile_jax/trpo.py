@@ -246,7 +246,8 @@ def trpo_step(
       non-finite or degenerate (``x.Fx <= 0``, e.g. a zero gradient), ``new_params`` is ``params``
       bitwise (selected with ``jnp.where``, not recomputed).
     """
-    surr_old, grad = jax.value_and_grad(surrogate_fn)(params)
+    with jax.named_scope("gradient"):  # scopes name the ops of each part in profiles
+        surr_old, grad = jax.value_and_grad(surrogate_fn)(params)
     dtype = jnp.result_type(surr_old, jnp.float32)
     surr_old = surr_old.astype(dtype)
     g_flat, unravel = ravel_pytree(grad)
@@ -254,9 +255,10 @@ def trpo_step(
 
     if fvp is None:
         fvp = make_fisher_vector_product(kl_fn, params, config.cg_damping)
-    step_dir = conjugate_gradient(fvp, grad, config.cg_iters, config.cg_residual_tol)
-    x_flat = ravel_pytree(step_dir)[0]
-    xfx = jnp.vdot(x_flat, ravel_pytree(fvp(step_dir))[0]).astype(dtype)
+    with jax.named_scope("conjugate_gradient"):
+        step_dir = conjugate_gradient(fvp, grad, config.cg_iters, config.cg_residual_tol)
+        x_flat = ravel_pytree(step_dir)[0]
+        xfx = jnp.vdot(x_flat, ravel_pytree(fvp(step_dir))[0]).astype(dtype)
 
     finite_dir = jnp.isfinite(surr_old) & _all_finite(g_flat) & _all_finite(x_flat) & jnp.isfinite(xfx)
     usable = finite_dir & (xfx > 0)
@@ -283,7 +285,8 @@ def trpo_step(
 
     zero = jnp.zeros((), dtype)
     init = _Search(jnp.zeros((), jnp.int32), jnp.zeros((), bool), params, zero, zero, zero, ~finite_dir)
-    s = lax.while_loop(cond, body, init)
+    with jax.named_scope("line_search"):
+        s = lax.while_loop(cond, body, init)
 
     accepted = s.accepted
     new_params = jax.tree.map(lambda c, p: jnp.where(accepted, c, p), s.candidate, params)
