@@ -40,6 +40,10 @@ C2) # issue 6: how cost grows with the rollout length and the LSTM width
         run 140 $TT --tasks hopper --methods gail+simile --num-envs 16384 --hidden-size $H --out "$OUT/train_H$H.json"
     done
     ;;
+F)  # issue 6: the Fisher on a tenth of the envs (TrainConfig.fisher_fraction) at 16K hopper envs
+    run 300 $TT --tasks hopper --methods gail gail+simile --num-envs 16384 --fisher-fraction 0.1 \
+        --out "$OUT/train_16k_fisher01.json"
+    ;;
 H)  # issue 6: our side of the Hopper comparison with imitation, on the H100 (demos carried in
     # experiments/demos/hopper.npz). Capped at 150 training seconds per method; time to 90% or never.
     run 540 python3 benchmarks/vs_imitation.py --task hopper --demos experiments/demos/hopper.npz --sides ours \

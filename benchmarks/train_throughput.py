@@ -91,6 +91,7 @@ def main():
     parser.add_argument("--rollout-length", type=int, default=50)
     parser.add_argument("--hidden-size", type=int, default=100)
     parser.add_argument("--lstm-unroll", type=int, default=1, help="TrainConfig.lstm_unroll")
+    parser.add_argument("--fisher-fraction", type=float, default=1.0, help="TrainConfig.fisher_fraction")
     parser.add_argument("--iterations", type=int, default=3, help="iterations per timed sample")
     parser.add_argument("--append", action="store_true", help="keep the results already in --out (one row per "
                         "process gives each row its own peak memory)")
@@ -111,11 +112,12 @@ def main():
         for num_envs in args.num_envs:
             for method in args.methods:
                 r = bench(env, demos, method, num_envs, args.rollout_length, args.iterations, args.repeats,
-                          args.hidden_size, args.devices, args.lstm_unroll)
+                          args.hidden_size, args.devices, args.lstm_unroll, fisher_fraction=args.fisher_fraction)
+                r["fisher_fraction"] = args.fisher_fraction
                 r["command"] = command_line()  # rows of one file may come from several processes (--append)
                 results.append(r)
                 print(f"{task:12s} {method:14s} B={num_envs:6d} T={args.rollout_length} H={args.hidden_size} "
-                      f"unroll={args.lstm_unroll}: "
+                      f"unroll={args.lstm_unroll} fisher={args.fisher_fraction:g}: "
                       f"{r['seconds_per_iteration'] * 1e3:9.1f} ms/iter  {r['env_steps_per_second']:12.0f} steps/s  "
                       f"compile {r['compile_seconds']:5.1f} s  peak {r['peak_memory_bytes']}", flush=True)
                 write_results(out, results)
