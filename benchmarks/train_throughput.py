@@ -75,7 +75,8 @@ def bench(env, demos, method: str, num_envs: int, rollout_length: int, iteration
     seconds, samples = median_seconds(once, repeats)
     per_iteration = seconds / iterations
     return {"task": env.name, "method": method, "num_envs": num_envs, "rollout_length": rollout_length,
-            "hidden_size": hidden_size, "lstm_unroll": lstm_unroll, "compile_seconds": compile_s,
+            "hidden_size": hidden_size, "lstm_unroll": lstm_unroll, "fisher_fraction": config.fisher_fraction,
+            "compile_seconds": compile_s,
             "seconds_per_iteration": per_iteration,
             "env_steps_per_second": num_envs * rollout_length / per_iteration,
             "samples_seconds": samples, "iterations_per_sample": iterations,
@@ -113,7 +114,6 @@ def main():
             for method in args.methods:
                 r = bench(env, demos, method, num_envs, args.rollout_length, args.iterations, args.repeats,
                           args.hidden_size, args.devices, args.lstm_unroll, fisher_fraction=args.fisher_fraction)
-                r["fisher_fraction"] = args.fisher_fraction
                 r["command"] = command_line()  # rows of one file may come from several processes (--append)
                 results.append(r)
                 print(f"{task:12s} {method:14s} B={num_envs:6d} T={args.rollout_length} H={args.hidden_size} "

@@ -263,6 +263,10 @@ def _label(method: str, fisher_fraction: float) -> str:
     return method if fisher_fraction == 1.0 else f"{method} (Fisher on {fisher_fraction:g} of envs)"
 
 
+def _row_label(row: dict) -> str:
+    return row.get("label", row["method"])  # rows made before --fisher-fractions have no label
+
+
 def _ratio(a, b):
     return a / b if a is not None and b else None
 
@@ -275,7 +279,7 @@ def ratios(ours: list[dict], theirs: list[dict]) -> list[dict]:
             continue
         for t in theirs:
             out.append({
-                "ours": o.get("label", o["method"]), "theirs": t["algorithm"],
+                "ours": _row_label(o), "theirs": t["algorithm"],
                 "time_to_threshold": _ratio(o["time_to_threshold_seconds"], t["time_to_threshold_seconds"]),
                 "time_to_threshold_with_compile": _ratio(o["time_to_threshold_with_compile_seconds"],
                                                          t["time_to_threshold_seconds"]),
@@ -292,7 +296,7 @@ def _fmt(x, spec):
 def summary_lines(ours: list[dict], theirs: list[dict]) -> list[str]:
     lines = [f"{'run':34s} {'steps/s':>9s} {'to 90% (s)':>10s} {'+compile':>9s} {'steps to 90%':>12s} {'final':>7s}"]
     for r in ours + theirs:
-        name = (f"ours {r.get('label', r.get('method'))}" + (f" x{r['seeds']} vmapped" if r["seeds"] > 1 else "")
+        name = (f"ours {_row_label(r)}" + (f" x{r['seeds']} vmapped" if r["seeds"] > 1 else "")
                 if r["side"] == "ours" else r["algorithm"])
         if r.get("seeds", 1) > 1:
             lines.append(f"{name:34s} {_fmt(r['env_steps_per_second'], '9.0f')} "

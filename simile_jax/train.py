@@ -345,12 +345,11 @@ def make_trainer(config: TrainConfig, env, demos=None, mesh: jax.sharding.Mesh |
         def mean_kl(params):
             return jnp.mean(dist.kl(old_dist, dist_params_of(params)))
 
-        carry_f, (obs_f, prev_action_f, reset_f, old_dist_f) = start_carry, (obs_n, traj.prev_action, traj.reset,
-                                                                            old_dist)
+        carry_f, sequences_f = start_carry, (obs_n, traj.prev_action, traj.reset, old_dist)
         if fisher_envs < B:  # the Fisher of a random subset of whole env sequences
             kept = jax.random.permutation(jax.random.fold_in(key_value, 1), B)[:fisher_envs]
-            carry_f, (obs_f, prev_action_f, reset_f, old_dist_f) = rollout.select_envs(
-                kept, start_carry, (obs_n, traj.prev_action, traj.reset, old_dist))
+            carry_f, sequences_f = rollout.select_envs(kept, carry_f, sequences_f)
+        obs_f, prev_action_f, reset_f, old_dist_f = sequences_f
 
         def fisher_dist_params_of(params):
             return policy.sequence(params, carry_f, obs_f, prev_action_f, reset_f)
