@@ -24,6 +24,7 @@ import argparse
 import json
 import sys
 import time
+import warnings
 from pathlib import Path
 
 EXIT_USAGE = 2
@@ -265,13 +266,18 @@ def evaluate_in_gymnasium(policy, params, obs_stats, meta: dict, env_id: str, ep
     from simile_jax import normalizer
 
     kwargs = {"max_episode_steps": max_steps} if max_steps else {}
-    try:
-        genv = gymnasium.make(env_id, **kwargs)
-    except gymnasium.error.DependencyNotInstalled as err:
-        raise UsageError(f"gymnasium:{env_id} needs packages that are not installed ({err}); "
-                         f"install them with `pip install 'simile-jax[gymnasium-mujoco]'`") from None
-    except gymnasium.error.Error as err:
-        raise UsageError(f"gymnasium cannot make {env_id!r}: {err}") from None
+    # gymnasium warns before it refuses an old version (Hopper-v0): held back so that a refusal stays
+    # one line, shown when the env is made.
+    with warnings.catch_warnings(record=True) as held:
+        try:
+            genv = gymnasium.make(env_id, **kwargs)
+        except gymnasium.error.DependencyNotInstalled as err:
+            raise UsageError(f"gymnasium:{env_id} needs packages that are not installed ({err}); "
+                             f"install them with `pip install 'simile-jax[gymnasium-mujoco]'`") from None
+        except gymnasium.error.Error as err:
+            raise UsageError(f"gymnasium cannot make {env_id!r}: {err}") from None
+    for w in held:
+        warnings.showwarning(w.message, w.category, w.filename, w.lineno)
     obs_size, action_size, discrete = meta["observation_size"], meta["action_size"], policy.distribution.discrete
     space = genv.action_space
     if discrete:

@@ -5,6 +5,7 @@ success path is `eval` of a small saved policy (a 200-step jitted evaluation).
 """
 
 import json
+import warnings
 
 import jax
 import numpy as np
@@ -351,8 +352,12 @@ def test_eval_in_gymnasium_errors(capsys, monkeypatch, policy_dir, hopper_policy
     run_error(capsys, ["eval", "--policy", policy_dir, "--env", "gymnasium:Hopper-v5"],
               "the policy sees 4 observations and has 2 discrete actions; gymnasium:Hopper-v5 has observations "
               "of shape (11,)")
-    run_error(capsys, ["eval", "--policy", hopper_policy_dir, "--env", "gymnasium:Hopper-v0"],
-              "gymnasium cannot make 'Hopper-v0'")
+    # gymnasium warns before refusing Hopper-v0; outside pytest that warning is printed, so none may escape
+    with warnings.catch_warnings(record=True) as escaped:
+        warnings.simplefilter("always")
+        run_error(capsys, ["eval", "--policy", hopper_policy_dir, "--env", "gymnasium:Hopper-v0"],
+                  "gymnasium cannot make 'Hopper-v0'")
+    assert not escaped, [str(w.message) for w in escaped]
 
     def missing(*args, **kwargs):
         raise gymnasium.error.DependencyNotInstalled("No module named 'imageio'")
