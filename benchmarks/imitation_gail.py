@@ -129,10 +129,12 @@ def package_versions(names=("torch", "imitation", "stable-baselines3", "sb3-cont
 # The run (torch, imitation, stable-baselines3, sb3-contrib)
 
 
-def settings_for(generator: str, num_envs: int, demo_transitions: int = 2000, steps_per_round: int = 5000) -> dict:
+def settings_for(generator: str, num_envs: int, demo_transitions: int = 2000, steps_per_round: int = 5000,
+                 disc_lr: float = 1e-3) -> dict:
     """Hyper-parameters of each generator (see the module docstring); JSON-able. The TRPO variant
     collects `steps_per_round` env steps per round (rounded down to a multiple of `num_envs`); its
-    discriminator sees all `demo_transitions` expert transitions per update, or one round's worth."""
+    discriminator sees all `demo_transitions` expert transitions per update, or one round's worth,
+    and learns at `disc_lr` (ours per task: `methods.TASK_DEFAULTS`). PPO keeps imitation's own 1e-3."""
     if generator == "ppo":
         steps_per_round = 2048
         return {"generator": "ppo", "steps_per_round": steps_per_round,
@@ -155,7 +157,7 @@ def settings_for(generator: str, num_envs: int, demo_transitions: int = 2000, st
                 "gail_kwargs": dict(demo_batch_size=min(demo_transitions, n_steps * num_envs),
                                     n_disc_updates_per_round=5, gen_replay_buffer_capacity=n_steps * num_envs,
                                     allow_variable_horizon=True),
-                "disc_optimizer": {"cls": "AdamW", "lr": 1e-3, "weight_decay": 1e-4}}
+                "disc_optimizer": {"cls": "AdamW", "lr": disc_lr, "weight_decay": 1e-4}}
     raise ValueError(f"unknown generator {generator!r}; expected 'ppo' or 'trpo'")
 
 
@@ -190,7 +192,7 @@ def run(args) -> dict:
     venv = make_vec_env(args.env_id, **env_kwargs)
     eval_venv = make_vec_env(args.env_id, **{**env_kwargs, "n_envs": args.eval_episodes, "rng": np.random.default_rng(
         args.seed + 1)})
-    settings = settings_for(args.generator, args.num_envs, len(transitions), args.steps_per_round)
+    settings = settings_for(args.generator, args.num_envs, len(transitions), args.steps_per_round, args.disc_lr)
     if args.generator == "ppo":
         from imitation.policies.base import FeedForward32Policy
 
@@ -206,7 +208,8 @@ def run(args) -> dict:
                    **settings["rl_kwargs"])
         reward_net = BasicRewardNet(venv.observation_space, venv.action_space, hid_sizes=(100, 100),
                                     activation=torch.nn.Tanh, normalize_input_layer=im_networks.RunningNorm)
-        disc_opt_cls, disc_opt_kwargs = torch.optim.AdamW, {"lr": 1e-3, "weight_decay": 1e-4}
+        disc_opt_cls, disc_opt_kwargs = torch.optim.AdamW, dict(settings["disc_optimizer"])
+        del disc_opt_kwargs["cls"]
     log_dir = args.log_dir or os.path.join("/tmp", f"imitation_gail_{os.getpid()}")
     trainer = GAIL(demonstrations=transitions, venv=venv, gen_algo=gen, reward_net=reward_net,
                    disc_opt_cls=disc_opt_cls, disc_opt_kwargs=disc_opt_kwargs, log_dir=log_dir,
@@ -286,6 +289,7 @@ def main(argv=None):
     parser.add_argument("--steps-per-round", type=int, default=5000, help="TRPO's env steps per round")
     parser.add_argument("--generator", choices=["ppo", "trpo"], default="trpo")
     parser.add_argument("--num-envs", type=int, default=8)
+    parser.add_argument("--disc-lr", type=float, default=1e-3, help="the TRPO variant's discriminator learning rate")
     parser.add_argument("--max-steps", type=int, default=500_000, help="cap on training env steps")
     parser.add_argument("--max-seconds", type=float, default=600.0, help="cap on training seconds")
     parser.add_argument("--eval-every-steps", type=int, default=5000)

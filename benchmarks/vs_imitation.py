@@ -227,12 +227,15 @@ def run_ours(method: str, demos, args, seeds: int = 1, fisher_fraction: float = 
 
 def run_theirs(python: str, generator: str, demo_indices, demos_path: str, steps_per_round: int, args,
                log=print) -> dict:
+    from simile_jax import methods
+
     env_id, episode_length = THEIR_ENVS[args.task]
     with tempfile.TemporaryDirectory() as tmp:
         out = os.path.join(tmp, f"{generator}.json")
         cmd = [python, THEIR_SCRIPT, "--generator", generator, "--num-envs", str(args.their_num_envs),
                "--demos", demos_path, "--env-id", env_id, "--episode-length", str(episode_length),
                "--steps-per-round", str(steps_per_round),
+               "--disc-lr", str(methods.TASK_DEFAULTS[args.task].classifier_lr),
                "--max-steps", str(args.their_max_steps), "--max-seconds", str(args.max_seconds),
                "--eval-every-steps", str(args.their_eval_every_steps), "--eval-episodes", str(args.eval_episodes),
                "--fraction", str(args.fraction), "--seed", str(args.seed), "--threads", str(args.their_threads),

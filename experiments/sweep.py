@@ -34,7 +34,11 @@ TRACED = ("gamma", "gae_lambda", "max_kl", "cg_damping", "entropy_coef", "value_
 
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--task", default="acrobot", choices=envs.CLASSIC_NAMES)
+    parser.add_argument("--task", default="acrobot", choices=envs.NAMES)
+    parser.add_argument("--demos", type=Path, default=None,
+                        help="demonstrations .npz (default: the shipped ones; required for the MuJoCo tasks)")
+    parser.add_argument("--num-envs", type=int, default=None, help="envs per run (default: the task's)")
+    parser.add_argument("--eval-every", type=int, default=None, help="iterations between evaluations")
     parser.add_argument("--method", default="gail+simile")
     parser.add_argument("--param", required=True, choices=TRACED)
     parser.add_argument("--values", nargs="+", type=float, required=True)
@@ -45,11 +49,15 @@ def main(argv=None):
     parser.add_argument("--overwrite", action="store_true")
     args = parser.parse_args(argv)
 
+    if args.demos is None and args.task not in envs.CLASSIC_NAMES:
+        parser.error(f"--demos FILE is needed for {args.task}: only the classic tasks ship demonstrations "
+                     "(make them with `simile-jax demos`)")
     out = runner.prepare_output(args.out, args.overwrite)
     env = envs.make(args.task)
-    demos = data.load_demos(assets.demos_path(args.task), task=env)
+    demos = data.load_demos(args.demos or assets.demos_path(args.task), task=env)
     train_demos, _ = data.train_test_split(demos)
-    config = runner.config_for(args.task, args.method, env, demos, num_iterations=args.num_iterations)
+    config = runner.config_for(args.task, args.method, env, demos, num_iterations=args.num_iterations,
+                               num_envs=args.num_envs, eval_every=args.eval_every)
 
     def trainer_for(value):
         return train.make_trainer(config.replace(**{args.param: value}), env, train_demos)

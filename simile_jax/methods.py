@@ -39,6 +39,10 @@ class TaskDefaults(NamedTuple):
     # expert by iteration 50, then drifted to 0.88; at 1e-4 it ended at 0.98, GAIL at 0.99.
     # MountainCar's, the same way (experiments/results/mountaincar_sweep_classifier_lr, 3 seeds,
     # 150 iterations): GAIL+SIMILE ended at 0.958 of the expert at 1e-4, 0.868 at 3e-4, 0.694 at 1e-3.
+    # The MuJoCo tasks' 1e-4 comes from hopper alone (experiments/results/hopper_classifier_lr_cpu,
+    # one seed per run, 64 envs, 250 iterations on the CPU): at 1e-3 the LSTM discriminator told the
+    # policy's windows from the expert's almost perfectly and GAIL+SIMILE stayed at a return near
+    # 200; at 1e-4 it reached 1,197 (GAIL: 929 against 563 at 1e-3). Not yet checked on the others.
     classifier_lr: float = 1e-3
 
 
@@ -46,11 +50,11 @@ TASK_DEFAULTS: dict[str, TaskDefaults] = {
     "cartpole": TaskDefaults(10, "positive", 100, 50, 50, 60),
     "acrobot": TaskDefaults(10, "negative", 100, 50, 150, 100, classifier_lr=1e-4),
     "mountaincar": TaskDefaults(10, "negative", 100, 50, 150, 150, classifier_lr=1e-4),
-    "ant": TaskDefaults(25, "positive", 4096, 50, 500, 500),
-    "halfcheetah": TaskDefaults(25, "positive", 4096, 50, 500, 500),
-    "hopper": TaskDefaults(25, "positive", 4096, 50, 500, 500),
-    "humanoid": TaskDefaults(240, "positive", 4096, 50, 1500, 1500),
-    "walker2d": TaskDefaults(25, "positive", 4096, 50, 500, 500),
+    "ant": TaskDefaults(25, "positive", 4096, 50, 500, 500, classifier_lr=1e-4),
+    "halfcheetah": TaskDefaults(25, "positive", 4096, 50, 500, 500, classifier_lr=1e-4),
+    "hopper": TaskDefaults(25, "positive", 4096, 50, 500, 500, classifier_lr=1e-4),
+    "humanoid": TaskDefaults(240, "positive", 4096, 50, 1500, 1500, classifier_lr=1e-4),
+    "walker2d": TaskDefaults(25, "positive", 4096, 50, 500, 500, classifier_lr=1e-4),
 }
 # Partially observed variants (docs/tasks.md) imitate with their task's settings.
 TASK_DEFAULTS.update({f"{name}-po": TASK_DEFAULTS[name]

@@ -1,5 +1,6 @@
 """Pure helpers of benchmarks/vs_imitation.py and benchmarks/imitation_gail.py (no venv, no torch)."""
 
+import argparse
 import sys
 from pathlib import Path
 
@@ -87,6 +88,29 @@ def test_trpo_settings_follow_our_config():
     assert s["discriminator"]["hid_sizes"] == [cfg.hidden_size] * 2
     with pytest.raises(ValueError, match="unknown generator"):
         imitation_gail.settings_for("sac", 8)
+
+
+@pytest.mark.parametrize("task", ["cartpole", "hopper"])
+def test_their_trpo_discriminator_learns_at_our_task_rate(task, monkeypatch):
+    """Like for like: their TRPO GAIL's discriminator takes our task's learning rate (hopper 1e-4)."""
+    lr = methods.TASK_DEFAULTS[task].classifier_lr
+    assert imitation_gail.settings_for("trpo", 8, disc_lr=lr)["disc_optimizer"]["lr"] == lr
+    seen = []
+
+    def fake_run(cmd, **kwargs):
+        seen.append(cmd)
+        out = cmd[cmd.index("--out") + 1]
+        Path(out).write_text("{}")
+        return type("Done", (), {"returncode": 0, "stderr": ""})()
+
+    monkeypatch.setattr(vs_imitation.subprocess, "run", fake_run)
+    args = argparse.Namespace(
+        task=task, their_num_envs=8, their_max_steps=10, max_seconds=1.0, their_eval_every_steps=5,
+        eval_episodes=2, fraction=0.9, seed=0, their_threads=1, verbose=False, stop_at_threshold=False)
+    result = vs_imitation.run_theirs("python", "trpo", [0, 1], "demos.npz", 3200, args)
+    cmd = seen[0]
+    assert float(cmd[cmd.index("--disc-lr") + 1]) == lr
+    assert "--disc-lr" in result["command"]
 
 
 def test_ratios_and_summary():

@@ -1,0 +1,32 @@
+"""experiments/sweep.py: one traced hyperparameter, every (value, seed) pair in one program."""
+
+import json
+import sys
+from pathlib import Path
+
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from experiments import sweep  # noqa: E402
+
+
+def test_a_mujoco_task_needs_demos(tmp_path, capsys):
+    with pytest.raises(SystemExit) as exc:
+        sweep.main(["--task", "hopper", "--param", "classifier_lr", "--values", "1e-4", "--out", str(tmp_path / "s")])
+    assert exc.value.code == 2
+    assert "--demos FILE is needed for hopper" in capsys.readouterr().err
+    assert not (tmp_path / "s").exists()  # refused before anything was written
+
+
+def test_a_small_sweep_writes_one_result_per_value(tmp_path):
+    out = tmp_path / "s"
+    sweep.main(["--task", "cartpole", "--method", "gail", "--param", "classifier_lr", "--values", "1e-3", "1e-4",
+                "--seeds", "2", "--num-envs", "4", "--num-iterations", "4", "--eval-every", "2", "--out", str(out)])
+    summary = json.loads((out / "sweep.json").read_text())
+    assert [r["value"] for r in summary["results"]] == [1e-3, 1e-4]
+    assert summary["config"]["num_envs"] == 4 and summary["config"]["eval_every"] == 2
+    for r in summary["results"]:
+        assert r["eval_iterations"] == [2, 4]
+        assert len(r["final_return"]["values"]) == 2
+        assert all(0.0 < x <= 200.0 for x in r["final_return"]["values"])
