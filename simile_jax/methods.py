@@ -42,7 +42,8 @@ class TaskDefaults(NamedTuple):
     # The MuJoCo tasks' 1e-4 comes from hopper alone (experiments/results/hopper_classifier_lr_cpu,
     # one seed per run, 64 envs, 250 iterations on the CPU): at 1e-3 the LSTM discriminator told the
     # policy's windows from the expert's almost perfectly and GAIL+SIMILE stayed at a return near
-    # 200; at 1e-4 it reached 1,197 (GAIL: 929 against 563 at 1e-3). Not yet checked on the others.
+    # 200; at 1e-4 it reached 1,197 (GAIL: 929 against 563 at 1e-3; IRL and IRL+SIMILE no worse).
+    # Not yet checked on the other four.
     classifier_lr: float = 1e-3
 
 
