@@ -41,9 +41,9 @@ class TaskDefaults(NamedTuple):
     # 150 iterations): GAIL+SIMILE ended at 0.958 of the expert at 1e-4, 0.868 at 3e-4, 0.694 at 1e-3.
     # The MuJoCo tasks' 1e-4 comes from hopper alone (experiments/results/hopper_classifier_lr_cpu,
     # one seed per run, 64 envs, 250 iterations on the CPU): at 1e-3 the LSTM discriminator told the
-    # policy's windows from the expert's almost perfectly and GAIL+SIMILE stayed at a return near
-    # 200; at 1e-4 it reached 1,197 (GAIL: 929 against 563 at 1e-3; IRL and IRL+SIMILE no worse).
-    # Not yet checked on the other four.
+    # policy's windows from the expert's almost perfectly and GAIL+SIMILE stayed near a return of
+    # 200-330 (3 seeds); at 1e-4 two seeds of three reached 1,197 and 1,721 (GAIL: best 1,546
+    # against 612 at 1e-3; IRL and IRL+SIMILE no worse). Not yet checked on the other four.
     classifier_lr: float = 1e-3
 
 
