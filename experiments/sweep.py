@@ -6,7 +6,9 @@
 The float fields of `TrainConfig` (learning rates, KL bound, damping, discount, GAE lambda,
 entropy and reward coefficients) are array leaves, so `vmap` runs all values x seeds as one XLA
 program, in chunks of one evaluation block with a log line between chunks. Everything else is the
-task's default (`methods.TASK_DEFAULTS`), as in `simile-jax compare`. Writes `sweep.json`: per
+task's default (`methods.TASK_DEFAULTS`), as in `simile-jax compare`, unless fixed for the whole
+sweep by `--set FIELD=VALUE` (static fields too, such as `classifier_steps=1`); the MuJoCo tasks
+need `--demos FILE`. Writes `sweep.json`: per
 value, the final true return and normalised score over seeds, the iterations to 90% and 95%
 of the expert, and the evaluation curve.
 """
@@ -14,6 +16,7 @@ of the expert, and the evaluation curve.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import sys
@@ -32,6 +35,24 @@ TRACED = ("gamma", "gae_lambda", "max_kl", "cg_damping", "entropy_coef", "value_
           "classifier_weight_decay", "r_max")
 
 
+def _parse_fixed(parser, items: list[str]) -> dict:
+    """`["classifier_steps=1", ...]` -> `{"classifier_steps": 1}`, each value of its field's type."""
+    fields = {f.name: f for f in dataclasses.fields(train.TrainConfig)}
+    fixed = {}
+    for item in items:
+        name, sep, text = item.partition("=")
+        if not sep or name not in fields:
+            parser.error(f"--set {item!r}: expected FIELD=VALUE with FIELD a TrainConfig field "
+                         f"(one of {', '.join(sorted(fields))})")
+        default = fields[name].default
+        kind = type(default) if isinstance(default, (bool, int, float, str)) else float
+        try:
+            fixed[name] = (text.lower() in ("1", "true", "yes")) if kind is bool else kind(text)
+        except ValueError:
+            parser.error(f"--set {item!r}: {text!r} is not a {kind.__name__}")
+    return fixed
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--task", default="acrobot", choices=envs.NAMES)
@@ -39,6 +60,8 @@ def main(argv=None):
                         help="demonstrations .npz (default: the shipped ones; required for the MuJoCo tasks)")
     parser.add_argument("--num-envs", type=int, default=None, help="envs per run (default: the task's)")
     parser.add_argument("--eval-every", type=int, default=None, help="iterations between evaluations")
+    parser.add_argument("--set", nargs="+", default=[], metavar="FIELD=VALUE",
+                        help="other TrainConfig fields held fixed for the whole sweep, e.g. classifier_steps=1")
     parser.add_argument("--method", default="gail+simile")
     parser.add_argument("--param", required=True, choices=TRACED)
     parser.add_argument("--values", nargs="+", type=float, required=True)
@@ -52,12 +75,13 @@ def main(argv=None):
     if args.demos is None and args.task not in envs.CLASSIC_NAMES:
         parser.error(f"--demos FILE is needed for {args.task}: only the classic tasks ship demonstrations "
                      "(make them with `simile-jax demos`)")
+    fixed = _parse_fixed(parser, args.set)
     out = runner.prepare_output(args.out, args.overwrite)
     env = envs.make(args.task)
     demos = data.load_demos(args.demos or assets.demos_path(args.task), task=env)
     train_demos, _ = data.train_test_split(demos)
     config = runner.config_for(args.task, args.method, env, demos, num_iterations=args.num_iterations,
-                               num_envs=args.num_envs, eval_every=args.eval_every)
+                               num_envs=args.num_envs, eval_every=args.eval_every, **fixed)
 
     def trainer_for(value):
         return train.make_trainer(config.replace(**{args.param: value}), env, train_demos)

@@ -22,11 +22,26 @@ def test_a_mujoco_task_needs_demos(tmp_path, capsys):
 def test_a_small_sweep_writes_one_result_per_value(tmp_path):
     out = tmp_path / "s"
     sweep.main(["--task", "cartpole", "--method", "gail", "--param", "classifier_lr", "--values", "1e-3", "1e-4",
-                "--seeds", "2", "--num-envs", "4", "--num-iterations", "4", "--eval-every", "2", "--out", str(out)])
+                "--seeds", "2", "--num-envs", "4", "--num-iterations", "4", "--eval-every", "2",
+                "--set", "classifier_steps=2", "--out", str(out)])
     summary = json.loads((out / "sweep.json").read_text())
     assert [r["value"] for r in summary["results"]] == [1e-3, 1e-4]
     assert summary["config"]["num_envs"] == 4 and summary["config"]["eval_every"] == 2
+    assert summary["config"]["classifier_steps"] == 2
     for r in summary["results"]:
         assert r["eval_iterations"] == [2, 4]
         assert len(r["final_return"]["values"]) == 2
         assert all(0.0 < x <= 200.0 for x in r["final_return"]["values"])
+
+
+def test_set_fixes_other_fields_and_refuses_unknown_ones(tmp_path, capsys):
+    parser = sweep.argparse.ArgumentParser()
+    assert sweep._parse_fixed(parser, ["classifier_steps=1", "fisher_fraction=0.5", "policy=lstm"]) == {
+        "classifier_steps": 1, "fisher_fraction": 0.5, "policy": "lstm"}
+    for bad, message in (("classifier_step=1", "expected FIELD=VALUE"), ("classifier_steps", "expected FIELD=VALUE"),
+                         ("classifier_steps=one", "'one' is not a int")):
+        with pytest.raises(SystemExit):
+            sweep.main(["--task", "cartpole", "--param", "classifier_lr", "--values", "1e-4", "--set", bad,
+                        "--out", str(tmp_path / "s")])
+        assert message in capsys.readouterr().err
+    assert not (tmp_path / "s").exists()
