@@ -50,10 +50,12 @@ H)  # issue 6: our side of the Hopper comparison with imitation, on the H100 (de
         --eval-every 10 --max-seconds 150 --verbose --out "$OUT/vs_imitation_hopper_h100.json"
     ;;
 L)  # issue 5: the discriminator learning rate of GAIL+SIMILE on hopper with the GPU's batches
-    # (experiments/results/hopper_classifier_lr_cpu had 64 envs): 2 rates x 3 seeds in one program.
+    # (experiments/results/hopper_classifier_lr_cpu had 64 envs): 2 rates x 3 seeds in one program,
+    # at STEPS discriminator steps per iteration: bash gpu_batch.sh L [STEPS] (default 5; try 1 too).
+    steps=${2:-5}
     run 560 python3 experiments/sweep.py --task hopper --demos experiments/demos/hopper.npz --method gail+simile \
         --param classifier_lr --values 1e-4 1e-3 --seeds 3 --num-envs 1024 --num-iterations 200 --eval-every 25 \
-        --out "$OUT/hopper_gail_simile_lr"
+        --set classifier_steps="$steps" --out "$OUT/hopper_gail_simile_lr_steps$steps"
     ;;
 E)  # issue 5: a MuJoCo expert by TRPO and its demonstrations: bash gpu_batch.sh E TASK ITERATIONS [TIMEOUT].
     # The expert ends as $OUT/expert_TASK.tar (policy + evaluation.json) and $OUT/TASK.npz (K demos).
