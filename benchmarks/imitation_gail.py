@@ -199,7 +199,6 @@ def run(args) -> dict:
         gen = PPO(FeedForward32Policy, venv, seed=args.seed, device="cpu", **settings["rl_kwargs"])
         reward_net = BasicRewardNet(venv.observation_space, venv.action_space,
                                     normalize_input_layer=im_networks.RunningNorm)
-        disc_opt_cls, disc_opt_kwargs = torch.optim.Adam, {"lr": 1e-3}
     else:
         from sb3_contrib import TRPO
 
@@ -208,8 +207,8 @@ def run(args) -> dict:
                    **settings["rl_kwargs"])
         reward_net = BasicRewardNet(venv.observation_space, venv.action_space, hid_sizes=(100, 100),
                                     activation=torch.nn.Tanh, normalize_input_layer=im_networks.RunningNorm)
-        disc_opt_cls, disc_opt_kwargs = torch.optim.AdamW, dict(settings["disc_optimizer"])
-        del disc_opt_kwargs["cls"]
+    disc_opt_kwargs = dict(settings["disc_optimizer"])  # what the result file records is what runs
+    disc_opt_cls = getattr(torch.optim, disc_opt_kwargs.pop("cls"))
     log_dir = args.log_dir or os.path.join("/tmp", f"imitation_gail_{os.getpid()}")
     trainer = GAIL(demonstrations=transitions, venv=venv, gen_algo=gen, reward_net=reward_net,
                    disc_opt_cls=disc_opt_cls, disc_opt_kwargs=disc_opt_kwargs, log_dir=log_dir,
