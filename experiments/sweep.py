@@ -44,10 +44,9 @@ def _parse_fixed(parser, items: list[str]) -> dict:
         if not sep or name not in fields:
             parser.error(f"--set {item!r}: expected FIELD=VALUE with FIELD a TrainConfig field "
                          f"(one of {', '.join(sorted(fields))})")
-        default = fields[name].default
-        kind = type(default) if isinstance(default, (bool, int, float, str)) else float
+        kind = type(fields[name].default)  # every field's default is an int, a float or a str
         try:
-            fixed[name] = (text.lower() in ("1", "true", "yes")) if kind is bool else kind(text)
+            fixed[name] = kind(text)
         except ValueError:
             parser.error(f"--set {item!r}: {text!r} is not a {kind.__name__}")
     return fixed
@@ -76,6 +75,10 @@ def main(argv=None):
         parser.error(f"--demos FILE is needed for {args.task}: only the classic tasks ship demonstrations "
                      "(make them with `simile-jax demos`)")
     fixed = _parse_fixed(parser, args.set)
+    own_flags = {"num_iterations": "--num-iterations", "num_envs": "--num-envs", "eval_every": "--eval-every",
+                 args.param: "--param/--values"}
+    for name in sorted(set(fixed) & set(own_flags)):
+        parser.error(f"--set {name}=...: {name} has its own option; use {own_flags[name]}")
     out = runner.prepare_output(args.out, args.overwrite)
     env = envs.make(args.task)
     demos = data.load_demos(args.demos or assets.demos_path(args.task), task=env)

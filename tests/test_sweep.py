@@ -39,7 +39,9 @@ def test_set_fixes_other_fields_and_refuses_unknown_ones(tmp_path, capsys):
     assert sweep._parse_fixed(parser, ["classifier_steps=1", "fisher_fraction=0.5", "policy=lstm"]) == {
         "classifier_steps": 1, "fisher_fraction": 0.5, "policy": "lstm"}
     for bad, message in (("classifier_step=1", "expected FIELD=VALUE"), ("classifier_steps", "expected FIELD=VALUE"),
-                         ("classifier_steps=one", "'one' is not a int")):
+                         ("classifier_steps=one", "'one' is not a int"),
+                         ("num_envs=8", "num_envs has its own option; use --num-envs"),
+                         ("classifier_lr=1e-2", "classifier_lr has its own option; use --param/--values")):
         with pytest.raises(SystemExit):
             sweep.main(["--task", "cartpole", "--param", "classifier_lr", "--values", "1e-4", "--set", bad,
                         "--out", str(tmp_path / "s")])
