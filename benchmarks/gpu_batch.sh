@@ -40,9 +40,17 @@ C2) # issue 6: how cost grows with the rollout length and the LSTM width
         run 140 $TT --tasks hopper --methods gail+simile --num-envs 16384 --hidden-size $H --out "$OUT/train_H$H.json"
     done
     ;;
-F)  # issue 6: the Fisher on a tenth of the envs (TrainConfig.fisher_fraction) at 16K hopper envs
-    run 300 $TT --tasks hopper --methods gail gail+simile --num-envs 16384 --fisher-fraction 0.1 \
-        --out "$OUT/train_16k_fisher01.json"
+F)  # issues 3, 4, 6: the Fisher on a tenth of the envs (TrainConfig.fisher_fraction) against the full
+    # batch, in one process, at 16K ant envs (where the LSTM's cost weighs most: 35% at full Fisher)
+    run 560 $TT --tasks ant --methods rl rl+lstm gail gail+simile --num-envs 16384 --fisher-fraction 1 0.1 \
+        --out "$OUT/train_ant_fisher.json"
+    ;;
+F2) # the same at 16K hopper envs
+    run 560 $TT --tasks hopper --methods rl rl+lstm gail gail+simile --num-envs 16384 --fisher-fraction 1 0.1 \
+        --out "$OUT/train_hopper_fisher.json"
+    ;;
+F0) # F's LSTM-against-MLP pair alone, at a tenth (when device time is short; ~220 s)
+    run 300 $TT --tasks ant --methods rl rl+lstm --num-envs 16384 --fisher-fraction 0.1 --out "$OUT/train_ant_fisher01.json"
     ;;
 H)  # issue 6: our side of the Hopper comparison with imitation, on the H100 (demos carried in
     # experiments/demos/hopper.npz). Capped at 150 training seconds per method; time to 90% or never.

@@ -91,8 +91,10 @@ def main():
     parser.add_argument("--num-envs", nargs="+", type=int, default=[100])
     parser.add_argument("--rollout-length", type=int, default=50)
     parser.add_argument("--hidden-size", type=int, default=100)
-    parser.add_argument("--lstm-unroll", type=int, default=1, help="TrainConfig.lstm_unroll")
-    parser.add_argument("--fisher-fraction", type=float, default=1.0, help="TrainConfig.fisher_fraction")
+    parser.add_argument("--lstm-unroll", nargs="+", type=int, default=[1],
+                        help="TrainConfig.lstm_unroll; several values give a row each, in one process")
+    parser.add_argument("--fisher-fraction", nargs="+", type=float, default=[1.0],
+                        help="TrainConfig.fisher_fraction; several values give a row each, in one process")
     parser.add_argument("--iterations", type=int, default=3, help="iterations per timed sample")
     parser.add_argument("--append", action="store_true", help="keep the results already in --out (one row per "
                         "process gives each row its own peak memory)")
@@ -112,15 +114,18 @@ def main():
         demos = random_demos(env)
         for num_envs in args.num_envs:
             for method in args.methods:
-                r = bench(env, demos, method, num_envs, args.rollout_length, args.iterations, args.repeats,
-                          args.hidden_size, args.devices, args.lstm_unroll, fisher_fraction=args.fisher_fraction)
-                r["command"] = command_line()  # rows of one file may come from several processes (--append)
-                results.append(r)
-                print(f"{task:12s} {method:14s} B={num_envs:6d} T={args.rollout_length} H={args.hidden_size} "
-                      f"unroll={args.lstm_unroll} fisher={args.fisher_fraction:g}: "
-                      f"{r['seconds_per_iteration'] * 1e3:9.1f} ms/iter  {r['env_steps_per_second']:12.0f} steps/s  "
-                      f"compile {r['compile_seconds']:5.1f} s  peak {r['peak_memory_bytes']}", flush=True)
-                write_results(out, results)
+                for unroll in args.lstm_unroll:
+                    for fisher in args.fisher_fraction:
+                        r = bench(env, demos, method, num_envs, args.rollout_length, args.iterations, args.repeats,
+                                  args.hidden_size, args.devices, unroll, fisher_fraction=fisher)
+                        r["command"] = command_line()  # rows of one file may come from several processes (--append)
+                        results.append(r)
+                        print(f"{task:12s} {method:14s} B={num_envs:6d} T={args.rollout_length} H={args.hidden_size} "
+                              f"unroll={unroll} fisher={fisher:g}: "
+                              f"{r['seconds_per_iteration'] * 1e3:9.1f} ms/iter  "
+                              f"{r['env_steps_per_second']:12.0f} steps/s  "
+                              f"compile {r['compile_seconds']:5.1f} s  peak {r['peak_memory_bytes']}", flush=True)
+                        write_results(out, results)
     print(f"wrote {out}")
 
 
