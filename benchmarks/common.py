@@ -10,6 +10,7 @@ line), ``date`` (ISO 8601, UTC), then ``results`` and any extra keys.
 
 from __future__ import annotations
 
+import argparse
 import datetime
 import importlib.metadata
 import json
@@ -100,3 +101,16 @@ def write_results(path: str, results: Any, **extra: Any) -> str:
         f.write("\n")
     os.replace(tmp, path)
     return path
+
+
+def chunk_setting(text: str):
+    """``--cpu-batch-chunk`` value: "auto", "none" (None) or a positive int."""
+    if text in ("auto", "none"):
+        return None if text == "none" else text
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected auto, none or a positive int, got {text!r}")
+    return value

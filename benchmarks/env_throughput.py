@@ -6,8 +6,10 @@ the scan. Compile time (lower + compile) is measured separately; the rollout is 
 up, then ``--repeats`` timings with ``block_until_ready`` (each over enough back-to-back calls to
 last ~0.2 s, for short rollouts); the median per call is reported as
 ``steps_per_s = B * steps / median_s``. The env is the one `simile_jax.envs.make` returns (time
-limit, auto-reset and episode tracking included); ``--raw`` also times the bare task step (no
-wrappers) to show what the wrappers cost.
+limit, auto-reset and episode tracking included), stepped by ``env.step_batch`` (on the CPU, in
+groups of ``Env.cpu_batch_chunk`` envs where the task has one; ``--cpu-batch-chunk auto none 16``
+gives a row for each setting); ``--raw`` also times the bare task step (``vmap`` of it, no wrappers,
+no groups) to show what the wrappers cost.
 
 Examples:
     python benchmarks/env_throughput.py                               # all tasks, default sizes
@@ -33,7 +35,7 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 
-from benchmarks.common import device_slug, median_seconds, write_results  # noqa: E402
+from benchmarks.common import chunk_setting, device_slug, median_seconds, write_results  # noqa: E402
 from simile_jax import envs  # noqa: E402
 
 DEFAULT_BATCHES = {"classic": (1, 64, 1024, 4096), "mjx": (1, 16, 64)}
@@ -51,20 +53,22 @@ def make_rollout(env, n_steps: int, batch: int, raw: bool):
     if raw:
         task = env.task
 
-        def step(core, action):
+        def step_one(core, action):
             core, _, reward, _ = task.step(core, action)
             return core, reward
+
+        step = jax.vmap(step_one)
     else:
 
         def step(state, action):
-            state = env.step(state, action)
+            state = env.step_batch(state, action)
             return state, state.reward
 
     def rollout(state, key):
         def body(carry, _):
             state, key, total = carry
             key, key_act = jax.random.split(key)
-            state, reward = jax.vmap(step)(state, _sample_actions(env, key_act, batch))
+            state, reward = step(state, _sample_actions(env, key_act, batch))
             return (state, key, total + jnp.sum(reward)), None
 
         (state, key, total), _ = jax.lax.scan(body, (state, key, jnp.zeros(())), None, length=n_steps)
@@ -117,6 +121,9 @@ def main(argv=None):
     parser.add_argument("--mjx-steps", type=int, default=None, help="steps for MJX tasks (default --steps)")
     parser.add_argument("--repeats", type=int, default=3, help="timed runs after one warm-up run")
     parser.add_argument("--raw", action="store_true", help="also time the bare task step (no wrappers)")
+    parser.add_argument("--cpu-batch-chunk", nargs="+", default=["auto"], type=chunk_setting,
+                        help="Env.cpu_batch_chunk of the wrapped env: auto (the task's default), none, or N; "
+                             "several give a row each")
     parser.add_argument("--out", default=None, help="default benchmarks/results/env_throughput_<device>.json")
     parser.add_argument("--append", action="store_true", help="keep the results already in --out")
     args = parser.parse_args(argv)
@@ -130,8 +137,10 @@ def main(argv=None):
         kind = "classic" if name in envs.CLASSIC_NAMES else "mjx"
         batches = sorted(args.batch_sizes or DEFAULT_BATCHES[kind])
         n_steps = args.steps if kind == "classic" or args.mjx_steps is None else args.mjx_steps
-        for variant in ("wrapped", "raw") if args.raw else ("wrapped",):
-            plan.append((name, kind, batches, n_steps, variant))
+        for chunk in args.cpu_batch_chunk:
+            plan.append((name, kind, batches, n_steps, "wrapped", chunk))
+        if args.raw:
+            plan.append((name, kind, batches, n_steps, "raw", None))
     total = sum(len(p[2]) for p in plan)
 
     results, done, t_start = [], 0, time.perf_counter()
@@ -142,8 +151,8 @@ def main(argv=None):
         results = previous["results"]
         commands = previous.get("earlier_commands", []) + [previous["command"]]
     config = {"steps": args.steps, "mjx_steps": args.mjx_steps, "repeats": args.repeats, "dtype": "float32"}
-    for name, kind, batches, n_steps, variant in plan:
-        env = envs.make(name)
+    for name, kind, batches, n_steps, variant, chunk in plan:
+        env = envs.make(name, **({} if chunk == "auto" else {"cpu_batch_chunk": chunk}))
         raw = variant == "raw"
         # one reset at the largest batch; smaller batches take a slice of it
         t0 = time.perf_counter()
@@ -156,10 +165,11 @@ def main(argv=None):
         full = jax.block_until_ready(full)
         for batch in batches:
             done += 1
-            head = f"[{done}/{total}] {name:12s} {variant:7s} B={batch:<6d} T={n_steps}"
+            groups = f" chunk={env.cpu_batch_chunk}" if not raw and env.cpu_batch_chunk else ""
+            head = f"[{done}/{total}] {name:12s} {variant:7s} B={batch:<6d} T={n_steps}{groups}"
             print(f"{head} ...", end="", flush=True)
             row = {"task": name, "kind": kind, "variant": variant, "batch_size": batch, "steps": n_steps,
-                   "repeats": args.repeats,
+                   "repeats": args.repeats, "cpu_batch_chunk": None if raw else env.cpu_batch_chunk,
                    "reset_compile_s": round(reset_compile_s, 3), "reset_batch": batches[-1]}
             try:
                 if batch == batches[-1]:

@@ -28,7 +28,7 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 import jax  # noqa: E402
 
-from benchmarks.common import command_line, device_slug, median_seconds, write_results  # noqa: E402
+from benchmarks.common import chunk_setting, command_line, device_slug, median_seconds, write_results  # noqa: E402
 from simile_jax import envs, expert, methods, networks, normalizer, train  # noqa: E402
 
 # TRPO on the true reward, MLP or LSTM policy: the policy's cost alone, without a classifier.
@@ -99,6 +99,8 @@ def main():
     parser.add_argument("--append", action="store_true", help="keep the results already in --out (one row per "
                         "process gives each row its own peak memory)")
     parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--cpu-batch-chunk", nargs="+", default=["auto"], type=chunk_setting,
+                        help="Env.cpu_batch_chunk: auto (the task's default), none, or N; several give rows each")
     parser.add_argument("--out", default=None)
     parser.add_argument("--devices", type=int, default=None,
                         help="shard the env batch over the first N devices (default: the unsharded program)")
@@ -109,8 +111,8 @@ def main():
     if args.append and os.path.exists(out):
         with open(out) as f:
             results = json.load(f)["results"]
-    for task in args.tasks:
-        env = envs.make(task)
+    for task, chunk in [(t, c) for t in args.tasks for c in args.cpu_batch_chunk]:
+        env = envs.make(task, **({} if chunk == "auto" else {"cpu_batch_chunk": chunk}))
         demos = random_demos(env)
         for num_envs in args.num_envs:
             for method in args.methods:
@@ -118,10 +120,11 @@ def main():
                     for fisher in args.fisher_fraction:
                         r = bench(env, demos, method, num_envs, args.rollout_length, args.iterations, args.repeats,
                                   args.hidden_size, args.devices, unroll, fisher_fraction=fisher)
+                        r["cpu_batch_chunk"] = env.cpu_batch_chunk
                         r["command"] = command_line()  # rows of one file may come from several processes (--append)
                         results.append(r)
                         print(f"{task:12s} {method:14s} B={num_envs:6d} T={args.rollout_length} H={args.hidden_size} "
-                              f"unroll={unroll} fisher={fisher:g}: "
+                              f"unroll={unroll} fisher={fisher:g} chunk={env.cpu_batch_chunk}: "
                               f"{r['seconds_per_iteration'] * 1e3:9.1f} ms/iter  "
                               f"{r['env_steps_per_second']:12.0f} steps/s  "
                               f"compile {r['compile_seconds']:5.1f} s  peak {r['peak_memory_bytes']}", flush=True)

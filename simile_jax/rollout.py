@@ -95,7 +95,7 @@ def rollout(
         else:
             action = policy.distribution.sample(key_t, dist_params)
         log_prob = policy.distribution.log_prob(dist_params, action)
-        env_state = jax.vmap(env.step)(state.env_state, action)
+        env_state = env.step_batch(state.env_state, action)
         done = env_state.done
         step = Trajectory(
             obs=obs,

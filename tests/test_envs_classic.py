@@ -299,3 +299,39 @@ def test_import_does_not_load_brax_or_gymnasium():
         "bad = [m for m in ('brax', 'mujoco', 'gymnasium') if m in sys.modules]; assert not bad, bad"
     )
     subprocess.run([sys.executable, "-c", code], check=True, timeout=120)
+
+
+@pytest.mark.parametrize("typed_key", [False, True])
+def test_step_batch_in_groups_equals_vmapped_step(typed_key):
+    """`Env.step_batch` with `cpu_batch_chunk` steps 12 envs as 3 groups of 4 (envs g, g+3, g+6, g+9)
+    and gives what `vmap(env.step)` gives, auto-resets and episode tracking included."""
+    grouped, whole = envs.make("cartpole", cpu_batch_chunk=4, episode_length=5), envs.make("cartpole")
+    assert (grouped.cpu_batch_chunk, whole.cpu_batch_chunk) == (4, None)
+    keys = jax.random.split(jax.random.key(0) if typed_key else jax.random.PRNGKey(0), 12)
+    state = jax.vmap(grouped.reset)(keys)
+    actions = jax.random.randint(jax.random.PRNGKey(1), (8, 12), 0, 2)
+
+    def run(step):
+        return jax.jit(lambda s: jax.lax.scan(lambda s, a: (step(s, a), s.obs), s, actions))(state)
+
+    (end_g, obs_g), (end_v, obs_v) = run(grouped.step_batch), run(jax.vmap(grouped.step))
+    assert float(jnp.sum(end_g.last_length > 0)) == 12  # every env crossed an episode end
+    if typed_key:
+        end_g, end_v = (s.replace(key=jax.random.key_data(s.key)) for s in (end_g, end_v))
+    for a, b in zip(jax.tree.leaves((end_g, obs_g)), jax.tree.leaves((end_v, obs_v)), strict=True):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-6, atol=1e-6)
+    # a batch the chunk does not divide, or no larger than it, is stepped whole
+    for batch in (4, 6):
+        s = jax.vmap(grouped.reset)(jax.random.split(jax.random.PRNGKey(2), batch))
+        a = jnp.zeros((batch,), jnp.int32)
+        np.testing.assert_array_equal(jax.jit(grouped.step_batch)(s, a).obs, jax.jit(jax.vmap(grouped.step))(s, a).obs)
+
+
+def test_cpu_batch_chunk_defaults_and_errors():
+    assert envs.make("cartpole").cpu_batch_chunk is None
+    assert envs.make("cartpole", cpu_batch_chunk=None).cpu_batch_chunk is None
+    assert envs.full_env(envs.make("cartpole-po", cpu_batch_chunk=8)).cpu_batch_chunk == 8
+    assert set(envs.CPU_BATCH_CHUNK) <= set(envs.MJX_NAMES)
+    for bad in (0, -1, 2.5, True, "16"):
+        with pytest.raises(ValueError, match="cpu_batch_chunk must be a positive int or None"):
+            envs.make("acrobot", cpu_batch_chunk=bad)

@@ -3,7 +3,7 @@
     from simile_jax import envs
     env = envs.make("cartpole")                  # or acrobot, mountaincar, ant, halfcheetah, ...
     state = jax.vmap(env.reset)(keys)            # keys: [B] PRNG keys
-    state = jax.jit(jax.vmap(env.step))(state, actions)
+    state = jax.jit(jax.vmap(env.step))(state, actions)   # or env.step_batch (groups on the CPU)
 
 Partially observed variants (`PO_NAMES`: ``cartpole-po``, ``acrobot-po``, ``mountaincar-po``,
 ``hopper-po``, ``walker2d-po``) hide the velocities and keep the dynamics (`PO_KEEP`,
@@ -21,8 +21,8 @@ from typing import Any
 from simile_jax.envs import classic
 from simile_jax.envs.base import Env, EnvState, PartialObservation, Task
 
-__all__ = ["NAMES", "CLASSIC_NAMES", "MJX_NAMES", "PO_NAMES", "PO_KEEP", "make", "full_env", "override_names",
-           "Env", "EnvState", "PartialObservation", "Task", "to_gymnasium"]
+__all__ = ["NAMES", "CLASSIC_NAMES", "MJX_NAMES", "PO_NAMES", "PO_KEEP", "CPU_BATCH_CHUNK", "make", "full_env",
+           "override_names", "Env", "EnvState", "PartialObservation", "Task", "to_gymnasium"]
 
 CLASSIC_NAMES = ("cartpole", "acrobot", "mountaincar")
 MJX_NAMES = ("ant", "halfcheetah", "hopper", "humanoid", "walker2d")
@@ -39,6 +39,13 @@ PO_SUFFIX = "-po"
 
 DEFAULT_EPISODE_LENGTH = {**{n: 200 for n in CLASSIC_NAMES}, **{n: 1000 for n in MJX_NAMES}}
 
+# `Env.cpu_batch_chunk` by default: on the CPU, MJX steps these tasks' batches in groups of this many
+# envs, the fastest group measured (`benchmarks/README.md`; wrapped env on the 2-core CPU, env
+# steps/s: halfcheetah 1.0K -> 2.6K at 64 envs, walker2d 1.5K -> 3.2K at 64, hopper 2.2K -> 8.3K at
+# 256). Ant, humanoid and the classic tasks were no faster in groups.
+CPU_BATCH_CHUNK = {"halfcheetah": 16, "walker2d": 16, "hopper": 64}
+_AUTO = "auto"
+
 
 def override_names(name: str) -> tuple[str, ...]:
     """Every override `make` accepts for task ``name`` (a ``*-po`` variant takes its task's)."""
@@ -50,7 +57,7 @@ def override_names(name: str) -> tuple[str, ...]:
     return ("episode_length",) + mjx.override_names(name)
 
 
-def make(name: str, **overrides: Any) -> Env:
+def make(name: str, cpu_batch_chunk: int | None | str = _AUTO, **overrides: Any) -> Env:
     """Makes task ``name`` wrapped with time limit, auto-reset and episode tracking.
 
     Args:
@@ -61,6 +68,9 @@ def make(name: str, **overrides: Any) -> Env:
         e.g. ``masspole=0.2``, ``link_mass_2=2.0``); MJX tasks: any keyword Brax's env constructor
         accepts (e.g. ``ctrl_cost_weight``, ``n_frames``; ``backend`` defaults to ``"mjx"``) and
         our ``torso_mass_scale`` (float > 0: the torso body's mass times this, e.g. 1.5 or 0.75).
+      cpu_batch_chunk: `Env.cpu_batch_chunk`, how many envs `Env.step_batch` steps at once on the
+        CPU (None: all); by default the task's entry of `CPU_BATCH_CHUNK` (None if it has none).
+        It changes no result beyond rounding and nothing at all off the CPU.
 
     Raises:
       ValueError: unknown name or override (the message lists the valid ones), or a value the
@@ -86,7 +96,9 @@ def make(name: str, **overrides: Any) -> Env:
         keep = mjx.position_indices(task) if name in PO_NAMES else None
     if keep is not None:
         task = PartialObservation(task, keep, name)
-    return Env(task, episode_length)
+    if cpu_batch_chunk == _AUTO:
+        cpu_batch_chunk = CPU_BATCH_CHUNK.get(base)
+    return Env(task, episode_length, cpu_batch_chunk)
 
 
 def full_env(env: Env) -> Env:
@@ -97,7 +109,7 @@ def full_env(env: Env) -> Env:
     same ``core`` the same way, and from the same keys and actions give the same episodes.
     """
     if isinstance(env.task, PartialObservation):
-        return Env(env.task.task, env.episode_length)
+        return Env(env.task.task, env.episode_length, env.cpu_batch_chunk)
     return env
 
 

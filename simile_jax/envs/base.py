@@ -178,11 +178,13 @@ class Env:
       discrete: whether actions are int32 scalars in ``[0, action_size)``.
       episode_length: time limit in steps.
       task: the unwrapped `Task` (bare dynamics; no time limit, no auto-reset).
+      cpu_batch_chunk: on the CPU, `step_batch` steps at most this many envs at once (None: all).
 
-    ``reset`` and ``step`` are pure functions of their arguments, unbatched, jit- and vmap-able.
+    ``reset`` and ``step`` are pure functions of their arguments, unbatched, jit- and vmap-able;
+    `step_batch` is ``jax.vmap(step)``, taken in groups on the CPU where that is faster.
     """
 
-    def __init__(self, task: Task, episode_length: int):
+    def __init__(self, task: Task, episode_length: int, cpu_batch_chunk: int | None = None):
         try:
             length = operator.index(episode_length)
         except TypeError:
@@ -193,6 +195,10 @@ class Env:
         self.name = task.name
         self.discrete = bool(task.discrete)
         self.episode_length = int(length)
+        if cpu_batch_chunk is not None and (isinstance(cpu_batch_chunk, bool) or not isinstance(cpu_batch_chunk, int)
+                                            or cpu_batch_chunk < 1):
+            raise ValueError(f"cpu_batch_chunk must be a positive int or None, got {cpu_batch_chunk!r}")
+        self.cpu_batch_chunk = cpu_batch_chunk
 
     @property
     def observation_size(self) -> int:
@@ -264,6 +270,32 @@ class Env:
             last_length=jnp.where(done, step_count, state.last_length).astype(jnp.int32),
             key=key_next,
         )
+
+    def step_batch(self, state: EnvState, action: jax.Array) -> EnvState:
+        """``jax.vmap(self.step)``: one step of a batch, ``state`` and ``action`` with a leading env axis [B].
+
+        On the CPU (the default backend at trace time), when ``cpu_batch_chunk`` is set and divides B
+        into two or more groups, the groups are stepped one after another (`lax.map`), each vmapped:
+        MJX's cost per env grows with the vmapped batch on the CPU (halfcheetah: 2.7x faster at 64
+        envs in groups of 16, `benchmarks/NOTES.md`). Group g holds envs g, g + B/C, g + 2B/C, ...
+        (C = ``cpu_batch_chunk``), so a batch sharded along B keeps its layout. The numbers equal the
+        all-at-once step's up to rounding (XLA vectorises a different width).
+        """
+        step = jax.vmap(self.step)
+        batch = jax.tree.leaves(action)[0].shape[0]
+        chunk = self.cpu_batch_chunk
+        if chunk is None or batch <= chunk or batch % chunk or jax.default_backend() != "cpu":
+            return step(state, action)
+        groups = batch // chunk
+
+        def split(x):  # [B, ...] -> [groups, chunk, ...], group g = envs g, g + groups, ...
+            return x.reshape((chunk, groups) + x.shape[1:]).swapaxes(0, 1)
+
+        def join(x):
+            return x.swapaxes(0, 1).reshape((batch,) + x.shape[2:])
+
+        out = jax.lax.map(lambda sa: step(*sa), (jax.tree.map(split, state), jax.tree.map(split, action)))
+        return jax.tree.map(join, out)
 
     def from_physics(self, physics: jax.Array, key: jax.Array | None = None) -> EnvState:
         """An `EnvState` at the start of an episode whose physics state is ``physics``.
