@@ -6,7 +6,7 @@ the scan. Compile time (lower + compile) is measured separately; the rollout is 
 up, then ``--repeats`` timings with ``block_until_ready`` (each over enough back-to-back calls to
 last ~0.2 s, for short rollouts); the median per call is reported as
 ``steps_per_s = B * steps / median_s``. The env is the one `simile_jax.envs.make` returns (time
-limit, auto-reset and episode tracking included), stepped by ``env.step_batch`` (on the CPU, in
+limit, auto-reset and episode tracking included), stepped by ``envs.step_batch`` (on the CPU, in
 groups of ``Env.cpu_batch_chunk`` envs where the task has one; ``--cpu-batch-chunk auto none 16``
 gives a row for each setting); ``--raw`` also times the bare task step (``vmap`` of it, no wrappers,
 no groups) to show what the wrappers cost.
@@ -61,7 +61,7 @@ def make_rollout(env, n_steps: int, batch: int, raw: bool):
     else:
 
         def step(state, action):
-            state = env.step_batch(state, action)
+            state = envs.step_batch(env, state, action)
             return state, state.reward
 
     def rollout(state, key):

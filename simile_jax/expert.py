@@ -91,7 +91,7 @@ def random_score(env, key, num_episodes: int = 100) -> tuple[float, float]:
         state = jax.vmap(env.reset)(jax.random.split(key_reset, num_episodes))
 
         def body(state, key_t):
-            state = env.step_batch(state, act(key_t))
+            state = envs.step_batch(env, state, act(key_t))
             return state, (state.done, state.last_return)
 
         _, (done, last_return) = jax.lax.scan(body, state, jax.random.split(key_steps, env.episode_length))

@@ -12,7 +12,7 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from simile_jax import normalizer
+from simile_jax import envs, normalizer
 from simile_jax.networks import Policy
 
 
@@ -95,7 +95,7 @@ def rollout(
         else:
             action = policy.distribution.sample(key_t, dist_params)
         log_prob = policy.distribution.log_prob(dist_params, action)
-        env_state = env.step_batch(state.env_state, action)
+        env_state = envs.step_batch(env, state.env_state, action)
         done = env_state.done
         step = Trajectory(
             obs=obs,

@@ -303,7 +303,7 @@ def test_import_does_not_load_brax_or_gymnasium():
 
 @pytest.mark.parametrize("typed_key", [False, True])
 def test_step_batch_in_groups_equals_vmapped_step(typed_key):
-    """`Env.step_batch` with `cpu_batch_chunk` steps 12 envs as 3 groups of 4 (envs g, g+3, g+6, g+9)
+    """`envs.step_batch` with `cpu_batch_chunk` steps 12 envs as 3 groups of 4 (envs g, g+3, g+6, g+9)
     and gives what `vmap(env.step)` gives, auto-resets and episode tracking included."""
     grouped, whole = envs.make("cartpole", cpu_batch_chunk=4, episode_length=5), envs.make("cartpole")
     assert (grouped.cpu_batch_chunk, whole.cpu_batch_chunk) == (4, None)
@@ -314,7 +314,7 @@ def test_step_batch_in_groups_equals_vmapped_step(typed_key):
     def run(step):
         return jax.jit(lambda s: jax.lax.scan(lambda s, a: (step(s, a), s.obs), s, actions))(state)
 
-    (end_g, obs_g), (end_v, obs_v) = run(grouped.step_batch), run(jax.vmap(grouped.step))
+    (end_g, obs_g), (end_v, obs_v) = run(lambda s, a: envs.step_batch(grouped, s, a)), run(jax.vmap(grouped.step))
     assert float(jnp.sum(end_g.last_length > 0)) == 12  # every env crossed an episode end
     if typed_key:
         end_g, end_v = (s.replace(key=jax.random.key_data(s.key)) for s in (end_g, end_v))
@@ -324,7 +324,8 @@ def test_step_batch_in_groups_equals_vmapped_step(typed_key):
     for batch in (4, 6):
         s = jax.vmap(grouped.reset)(jax.random.split(jax.random.PRNGKey(2), batch))
         a = jnp.zeros((batch,), jnp.int32)
-        np.testing.assert_array_equal(jax.jit(grouped.step_batch)(s, a).obs, jax.jit(jax.vmap(grouped.step))(s, a).obs)
+        grouped_obs = jax.jit(lambda s, a: envs.step_batch(grouped, s, a))(s, a).obs
+        np.testing.assert_array_equal(grouped_obs, jax.jit(jax.vmap(grouped.step))(s, a).obs)
 
 
 def test_cpu_batch_chunk_defaults_and_errors():
@@ -335,3 +336,24 @@ def test_cpu_batch_chunk_defaults_and_errors():
     for bad in (0, -1, 2.5, True, "16"):
         with pytest.raises(ValueError, match="cpu_batch_chunk must be a positive int or None"):
             envs.make("acrobot", cpu_batch_chunk=bad)
+
+
+def test_step_batch_calls_the_objects_own_step_in_groups_too():
+    """A wrapper that overrides `step` (and delegates the rest, `cpu_batch_chunk` included) is stepped
+    through its own `step`, grouped or not."""
+
+    class ZeroReward:
+        def __init__(self, env):
+            self.env = env
+
+        def __getattr__(self, name):
+            return getattr(self.env, name)
+
+        def step(self, state, action):
+            return self.env.step(state, action).replace(reward=jnp.float32(-7.0))
+
+    for chunk in (None, 2):
+        env = ZeroReward(envs.make("cartpole", cpu_batch_chunk=chunk))
+        state = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(0), 8))
+        out = jax.jit(lambda s, a, env=env: envs.step_batch(env, s, a))(state, jnp.zeros((8,), jnp.int32))
+        np.testing.assert_array_equal(out.reward, -7.0)

@@ -3,7 +3,7 @@
     from simile_jax import envs
     env = envs.make("cartpole")                  # or acrobot, mountaincar, ant, halfcheetah, ...
     state = jax.vmap(env.reset)(keys)            # keys: [B] PRNG keys
-    state = jax.jit(jax.vmap(env.step))(state, actions)   # or env.step_batch (groups on the CPU)
+    state = jax.jit(jax.vmap(env.step))(state, actions)   # or envs.step_batch(env, ...): groups on the CPU
 
 Partially observed variants (`PO_NAMES`: ``cartpole-po``, ``acrobot-po``, ``mountaincar-po``,
 ``hopper-po``, ``walker2d-po``) hide the velocities and keep the dynamics (`PO_KEEP`,
@@ -19,10 +19,10 @@ from __future__ import annotations
 from typing import Any
 
 from simile_jax.envs import classic
-from simile_jax.envs.base import Env, EnvState, PartialObservation, Task
+from simile_jax.envs.base import Env, EnvState, PartialObservation, Task, step_batch
 
 __all__ = ["NAMES", "CLASSIC_NAMES", "MJX_NAMES", "PO_NAMES", "PO_KEEP", "CPU_BATCH_CHUNK", "make", "full_env",
-           "override_names", "Env", "EnvState", "PartialObservation", "Task", "to_gymnasium"]
+           "override_names", "step_batch", "Env", "EnvState", "PartialObservation", "Task", "to_gymnasium"]
 
 CLASSIC_NAMES = ("cartpole", "acrobot", "mountaincar")
 MJX_NAMES = ("ant", "halfcheetah", "hopper", "humanoid", "walker2d")
@@ -68,7 +68,7 @@ def make(name: str, cpu_batch_chunk: int | None | str = _AUTO, **overrides: Any)
         e.g. ``masspole=0.2``, ``link_mass_2=2.0``); MJX tasks: any keyword Brax's env constructor
         accepts (e.g. ``ctrl_cost_weight``, ``n_frames``; ``backend`` defaults to ``"mjx"``) and
         our ``torso_mass_scale`` (float > 0: the torso body's mass times this, e.g. 1.5 or 0.75).
-      cpu_batch_chunk: `Env.cpu_batch_chunk`, how many envs `Env.step_batch` steps at once on the
+      cpu_batch_chunk: `Env.cpu_batch_chunk`, how many envs `step_batch` steps at once on the
         CPU (None: all); by default the task's entry of `CPU_BATCH_CHUNK` (None if it has none).
         It changes no result beyond rounding and nothing at all off the CPU.
 

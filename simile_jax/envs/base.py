@@ -27,7 +27,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-__all__ = ["EnvState", "Task", "PartialObservation", "Env", "float_dtype", "match_dtypes"]
+__all__ = ["EnvState", "Task", "PartialObservation", "Env", "step_batch", "float_dtype", "match_dtypes"]
 
 
 @struct.dataclass
@@ -142,6 +142,34 @@ class PartialObservation:
         return core, self.observe(obs)
 
 
+def step_batch(env, state: EnvState, action: jax.Array) -> EnvState:
+    """``jax.vmap(env.step)(state, action)``: one step of a batch (leading env axis [B] on both).
+
+    On the CPU (the default backend at trace time), when ``env.cpu_batch_chunk`` (absent: None) is
+    set and divides B into two or more groups, the groups are stepped one after another
+    (`lax.map`), each vmapped: MJX's cost per env grows with the vmapped batch on the CPU
+    (halfcheetah: 2.5x faster at 64 envs in groups of 16, `benchmarks/README.md`). Group g holds envs
+    g, g + B/C, g + 2B/C, ... (C = ``cpu_batch_chunk``), so a batch sharded along B keeps its layout.
+    The numbers equal the whole batch's up to rounding (XLA vectorises another width). Only
+    ``env.step`` is called, so any object with `Env`'s ``step`` (a wrapper too) can be stepped.
+    """
+    step = jax.vmap(env.step)
+    batch = jax.tree.leaves(action)[0].shape[0]
+    chunk = getattr(env, "cpu_batch_chunk", None)
+    if chunk is None or batch <= chunk or batch % chunk or jax.default_backend() != "cpu":
+        return step(state, action)
+    groups = batch // chunk
+
+    def split(x):  # [B, ...] -> [groups, chunk, ...], group g = envs g, g + groups, ...
+        return x.reshape((chunk, groups) + x.shape[1:]).swapaxes(0, 1)
+
+    def join(x):
+        return x.swapaxes(0, 1).reshape((batch,) + x.shape[2:])
+
+    out = jax.lax.map(lambda sa: step(*sa), (jax.tree.map(split, state), jax.tree.map(split, action)))
+    return jax.tree.map(join, out)
+
+
 def float_dtype() -> jnp.dtype:
     """The default float dtype at trace time: float32, or float64 when jax x64 is enabled."""
     return jnp.result_type(float)
@@ -180,8 +208,7 @@ class Env:
       task: the unwrapped `Task` (bare dynamics; no time limit, no auto-reset).
       cpu_batch_chunk: on the CPU, `step_batch` steps at most this many envs at once (None: all).
 
-    ``reset`` and ``step`` are pure functions of their arguments, unbatched, jit- and vmap-able;
-    `step_batch` is ``jax.vmap(step)``, taken in groups on the CPU where that is faster.
+    ``reset`` and ``step`` are pure functions of their arguments, unbatched, jit- and vmap-able.
     """
 
     def __init__(self, task: Task, episode_length: int, cpu_batch_chunk: int | None = None):
@@ -270,32 +297,6 @@ class Env:
             last_length=jnp.where(done, step_count, state.last_length).astype(jnp.int32),
             key=key_next,
         )
-
-    def step_batch(self, state: EnvState, action: jax.Array) -> EnvState:
-        """``jax.vmap(self.step)``: one step of a batch, ``state`` and ``action`` with a leading env axis [B].
-
-        On the CPU (the default backend at trace time), when ``cpu_batch_chunk`` is set and divides B
-        into two or more groups, the groups are stepped one after another (`lax.map`), each vmapped:
-        MJX's cost per env grows with the vmapped batch on the CPU (halfcheetah: 2.7x faster at 64
-        envs in groups of 16, `benchmarks/NOTES.md`). Group g holds envs g, g + B/C, g + 2B/C, ...
-        (C = ``cpu_batch_chunk``), so a batch sharded along B keeps its layout. The numbers equal the
-        all-at-once step's up to rounding (XLA vectorises a different width).
-        """
-        step = jax.vmap(self.step)
-        batch = jax.tree.leaves(action)[0].shape[0]
-        chunk = self.cpu_batch_chunk
-        if chunk is None or batch <= chunk or batch % chunk or jax.default_backend() != "cpu":
-            return step(state, action)
-        groups = batch // chunk
-
-        def split(x):  # [B, ...] -> [groups, chunk, ...], group g = envs g, g + groups, ...
-            return x.reshape((chunk, groups) + x.shape[1:]).swapaxes(0, 1)
-
-        def join(x):
-            return x.swapaxes(0, 1).reshape((batch,) + x.shape[2:])
-
-        out = jax.lax.map(lambda sa: step(*sa), (jax.tree.map(split, state), jax.tree.map(split, action)))
-        return jax.tree.map(join, out)
 
     def from_physics(self, physics: jax.Array, key: jax.Array | None = None) -> EnvState:
         """An `EnvState` at the start of an episode whose physics state is ``physics``.
