@@ -104,7 +104,7 @@ def write_results(path: str, results: Any, **extra: Any) -> str:
 
 
 def chunk_setting(text: str):
-    """``--cpu-batch-chunk`` value: "auto", "none" (None) or a positive int."""
+    """``--cpu-batch-chunk`` value, as `envs.make` takes it: "auto", "none" (None) or a positive int."""
     if text in ("auto", "none"):
         return None if text == "none" else text
     try:

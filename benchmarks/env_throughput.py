@@ -152,7 +152,7 @@ def main(argv=None):
         commands = previous.get("earlier_commands", []) + [previous["command"]]
     config = {"steps": args.steps, "mjx_steps": args.mjx_steps, "repeats": args.repeats, "dtype": "float32"}
     for name, kind, batches, n_steps, variant, chunk in plan:
-        env = envs.make(name, **({} if chunk == "auto" else {"cpu_batch_chunk": chunk}))
+        env = envs.make(name, cpu_batch_chunk=chunk)
         raw = variant == "raw"
         # one reset at the largest batch; smaller batches take a slice of it
         t0 = time.perf_counter()

@@ -19,6 +19,7 @@ device.
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import os
 import sys
@@ -111,24 +112,24 @@ def main():
     if args.append and os.path.exists(out):
         with open(out) as f:
             results = json.load(f)["results"]
-    for task, chunk in [(t, c) for t in args.tasks for c in args.cpu_batch_chunk]:
-        env = envs.make(task, **({} if chunk == "auto" else {"cpu_batch_chunk": chunk}))
-        demos = random_demos(env)
-        for num_envs in args.num_envs:
-            for method in args.methods:
-                for unroll in args.lstm_unroll:
-                    for fisher in args.fisher_fraction:
-                        r = bench(env, demos, method, num_envs, args.rollout_length, args.iterations, args.repeats,
-                                  args.hidden_size, args.devices, unroll, fisher_fraction=fisher)
-                        r["cpu_batch_chunk"] = env.cpu_batch_chunk
-                        r["command"] = command_line()  # rows of one file may come from several processes (--append)
-                        results.append(r)
-                        print(f"{task:12s} {method:14s} B={num_envs:6d} T={args.rollout_length} H={args.hidden_size} "
-                              f"unroll={unroll} fisher={fisher:g} chunk={env.cpu_batch_chunk}: "
-                              f"{r['seconds_per_iteration'] * 1e3:9.1f} ms/iter  "
-                              f"{r['env_steps_per_second']:12.0f} steps/s  "
-                              f"compile {r['compile_seconds']:5.1f} s  peak {r['peak_memory_bytes']}", flush=True)
-                        write_results(out, results)
+    for task in args.tasks:
+        demos = None  # sampled once per task (their content does not change the cost)
+        for chunk in args.cpu_batch_chunk:
+            env = envs.make(task, cpu_batch_chunk=chunk)
+            if demos is None:
+                demos = random_demos(env)
+            for num_envs, method, unroll, fisher in itertools.product(args.num_envs, args.methods, args.lstm_unroll,
+                                                                      args.fisher_fraction):
+                r = bench(env, demos, method, num_envs, args.rollout_length, args.iterations, args.repeats,
+                          args.hidden_size, args.devices, unroll, fisher_fraction=fisher)
+                r["cpu_batch_chunk"] = env.cpu_batch_chunk
+                r["command"] = command_line()  # rows of one file may come from several processes (--append)
+                results.append(r)
+                print(f"{task:12s} {method:14s} B={num_envs:6d} T={args.rollout_length} H={args.hidden_size} "
+                      f"unroll={unroll} fisher={fisher:g} chunk={env.cpu_batch_chunk}: "
+                      f"{r['seconds_per_iteration'] * 1e3:9.1f} ms/iter  {r['env_steps_per_second']:12.0f} steps/s  "
+                      f"compile {r['compile_seconds']:5.1f} s  peak {r['peak_memory_bytes']}", flush=True)
+                write_results(out, results)
     print(f"wrote {out}")
 
 

@@ -42,7 +42,7 @@ DEFAULT_EPISODE_LENGTH = {**{n: 200 for n in CLASSIC_NAMES}, **{n: 1000 for n in
 # `Env.cpu_batch_chunk` by default: on the CPU, MJX steps these tasks' batches in groups of this many
 # envs, the fastest group measured (`benchmarks/README.md`; wrapped env on the 2-core CPU, env
 # steps/s: halfcheetah 1.0K -> 2.6K at 64 envs, walker2d 1.5K -> 3.2K at 64, hopper 2.2K -> 8.3K at
-# 256). Ant, humanoid and the classic tasks were no faster in groups.
+# 256). Ant and humanoid were no faster in groups; the classic tasks were not tried.
 CPU_BATCH_CHUNK = {"halfcheetah": 16, "walker2d": 16, "hopper": 64}
 _AUTO = "auto"
 
@@ -69,7 +69,8 @@ def make(name: str, cpu_batch_chunk: int | None | str = _AUTO, **overrides: Any)
         accepts (e.g. ``ctrl_cost_weight``, ``n_frames``; ``backend`` defaults to ``"mjx"``) and
         our ``torso_mass_scale`` (float > 0: the torso body's mass times this, e.g. 1.5 or 0.75).
       cpu_batch_chunk: `Env.cpu_batch_chunk`, how many envs `step_batch` steps at once on the
-        CPU (None: all); by default the task's entry of `CPU_BATCH_CHUNK` (None if it has none).
+        CPU (None: all); ``"auto"`` (the default): the task's entry of `CPU_BATCH_CHUNK` (None if it
+        has none).
         It changes no result beyond rounding and nothing at all off the CPU.
 
     Raises:
