@@ -11,7 +11,7 @@ mkdir -p "$OUT"
 TT="python3 benchmarks/train_throughput.py --iterations 1 --repeats 2"
 # each output line stamped with the time it came (to see where a process's start-up goes)
 run() { local t=$1; shift; echo "$(date +%T) + $*"; timeout "$t" "$@" 2>&1 | grep --line-buffered -v "Failed to import\|^WARNING" \
-        | while IFS= read -r line; do echo "$(date +%T) $line"; done | tail -20; }
+        | while IFS= read -r line; do echo "$(date +%T) $line"; done | tee /tmp/run.log | tail -20; }
 case "${1:-A}" in
 A)  # issues 3, 4, 6: every method at 16K hopper envs with the Gauss-Newton Fisher product, one process
     run 420 $TT --tasks hopper --methods rl rl+lstm gail gail+lstm-policy irl irl+simile --num-envs 16384 \
@@ -49,6 +49,9 @@ F2) # the same at 16K hopper envs
     run 560 $TT --tasks hopper --methods rl rl+lstm gail gail+simile --num-envs 16384 --fisher-fraction 1 0.1 \
         --out "$OUT/train_hopper_fisher.json"
     ;;
+F1) # F's LSTM-against-MLP pair at both Fisher settings, one process (~330 s)
+    run 400 $TT --tasks ant --methods rl rl+lstm --num-envs 16384 --fisher-fraction 1 0.1 --out "$OUT/train_ant_fisher.json"
+    ;;
 F0) # F's LSTM-against-MLP pair alone, at a tenth (when device time is short; ~220 s)
     run 300 $TT --tasks ant --methods rl rl+lstm --num-envs 16384 --fisher-fraction 0.1 --out "$OUT/train_ant_fisher01.json"
     ;;
@@ -65,23 +68,20 @@ L)  # issue 5: the discriminator learning rate of GAIL+SIMILE on hopper with the
         --param classifier_lr --values 1e-4 1e-3 --seeds 3 --num-envs 1024 --num-iterations 200 --eval-every 25 \
         --set classifier_steps="$steps" --out "$OUT/hopper_gail_simile_lr_steps$steps"
     ;;
-E)  # issue 5: a MuJoCo expert by TRPO and its demonstrations: bash gpu_batch.sh E TASK ITERATIONS [TIMEOUT].
-    # The expert ends as $OUT/expert_TASK.tar (policy + evaluation.json) and $OUT/TASK.npz (K demos).
-    # Resumable: the same command on the same warm machine resumes from /tmp/experts/TASK/checkpoints.
-    task=${2:-hopper}; iterations=${3:-250}; dir=/tmp/experts/$task; resume=
+E)  # issue 5: a MuJoCo expert by TRPO: bash gpu_batch.sh E TASK SECONDS [ENVS] [ROLLOUT].
+    # Trains toward 5,000 iterations of ENVS (4,096) x ROLLOUT (20) steps and stops after the 100-iteration
+    # block that passes SECONDS of training (compile included); the policy, its 50-episode evaluation
+    # and the log come back as $OUT/expert_TASK.tar (demonstrations are sampled off the GPU from it).
+    # The same command on the same warm machine resumes from /tmp/experts/TASK/checkpoints (the MJX
+    # env states make them too large for $OUT).
+    task=${2:-hopper}; seconds=${3:-400}; envs=${4:-4096}; rollout=${5:-20}; dir=/tmp/experts/$task; resume=
     mkdir -p /tmp/experts
-    # Checkpoints hold the 4,096 MJX env states (about 180 MB for hopper), more than $OUT returns, so
-    # a resume across commands works only on the same warm machine, from /tmp/experts.
     if [ -d "$dir/checkpoints" ]; then resume=--resume; fi
-    run "${4:-480}" python3 -m simile_jax.cli expert --env "$task" --out "$dir" --iterations "$iterations" --eval-every 50 \
-        --max-kl 0.02 --eval-episodes 50 $resume
-    if [ -f "$dir/policy.json" ]; then  # finished: the policy alone (MJX env states make checkpoints large)
-        tar -cf "$OUT/expert_$task.tar" -C /tmp/experts --exclude checkpoints "$task"
-        k=$(python3 -c "from simile_jax import methods; print(methods.TASK_DEFAULTS['$task'].num_trajectories)")
-        run 100 python3 -m simile_jax.cli demos --env "$task" --expert "$dir" --trajectories "$k" --out "$OUT/$task.npz"
-    else
-        du -sh "$dir"/checkpoints/*; ls -la "$OUT"
-    fi
+    run $((seconds + 150)) python3 -m simile_jax.cli expert --env "$task" --out "$dir" --iterations 5000 \
+        --num-envs "$envs" --rollout-length "$rollout" --eval-every 100 --checkpoint-every 1000 --max-kl 0.02 \
+        --eval-episodes 50 --max-seconds "$seconds" $resume
+    cp /tmp/run.log "$dir/expert_$(date +%H%M%S).log"
+    tar -cf "$OUT/expert_$task.tar" -C /tmp/experts --exclude checkpoints "$task"
     ;;
 *) echo "unknown part $1"; exit 2 ;;
 esac

@@ -13,6 +13,8 @@ turns NaN or infinite stops with one line and status 1, its last good checkpoint
 `train` and `expert` save the whole training state under OUT/checkpoints/ after every chunk
 (`--checkpoint-every N` chunks, 0: never; the last two kept); `--resume` continues a killed run in
 its output folder from the latest intact checkpoint, bitwise as if it had not stopped.
+`expert --max-seconds S` stops after the evaluation block that passes S seconds of training and saves
+the expert as it is then; `--resume` continues it toward `--iterations`.
 
 `train` and `expert` shard the env batch over `--devices N` devices (default: every visible one;
 `docs/devices.md`); the number of envs must be a multiple of N.
@@ -88,8 +90,12 @@ def _build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True)
     p.add_argument("--iterations", type=_positive_int, default=None)
     p.add_argument("--num-envs", type=_positive_int, default=None)
+    p.add_argument("--rollout-length", type=_positive_int, default=None, help="env steps per iteration (task default)")
     p.add_argument("--episode-length", type=_positive_int, default=None,
                    help="time limit while training (evaluation always uses the task's own)")
+    p.add_argument("--max-seconds", type=_positive_float, default=None,
+                   help="stop training after the evaluation block that passes this many seconds; the expert is "
+                        "saved as it is then (checkpointed: --resume continues toward --iterations)")
     p.add_argument("--policy", choices=["mlp", "lstm"], default="mlp")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--eval-episodes", type=_positive_int, default=100, help="episodes of the final evaluation")
@@ -215,8 +221,9 @@ def cmd_expert(args) -> None:
     from simile_jax import envs, expert, methods, networks, policy_io, rollout, runner, train
 
     out = Path(args.out)
-    if (out / "policy.json").exists():
-        raise UsageError(f"{out} already holds an expert; choose another --out")
+    if (out / "policy.json").exists() and not args.resume:
+        raise UsageError(f"{out} already holds an expert; choose another --out (or --resume a run that stopped "
+                         f"at --max-seconds)")
     eval_env = envs.make(args.env)
     train_env = envs.make(args.env, **({"episode_length": args.episode_length} if args.episode_length else {}))
     defaults = methods.TASK_DEFAULTS[args.env]
@@ -224,16 +231,18 @@ def cmd_expert(args) -> None:
     eval_every = args.eval_every or max(1, min(10, iterations))
     iterations = -(-iterations // eval_every) * eval_every
     config = train.TrainConfig(method="rl", policy=args.policy, num_envs=args.num_envs or defaults.num_envs,
-                               rollout_length=defaults.rollout_length, num_iterations=iterations,
-                               eval_every=eval_every, max_kl=args.max_kl)
+                               rollout_length=args.rollout_length or defaults.rollout_length,
+                               num_iterations=iterations, eval_every=eval_every, max_kl=args.max_kl)
     mesh = _check_devices(args, config.num_envs)
     directory = _checkpoint_dir(args, out, "an expert")
     print(f"expert: TRPO on the true reward of {args.env}, {iterations} iterations of "
           f"{config.num_envs} x {config.rollout_length} steps")
     t0 = time.time()
-    state, _ = runner.run_training(config, train_env, None, seeds=1, seed=args.seed, checkpoint_dir=directory,
-                                   checkpoint_every=args.checkpoint_every or 1, resume=args.resume, devices=mesh)
+    state, metrics = runner.run_training(config, train_env, None, seeds=1, seed=args.seed, checkpoint_dir=directory,
+                                         checkpoint_every=args.checkpoint_every or 1, resume=args.resume,
+                                         devices=mesh, max_seconds=args.max_seconds)
     state = jax.tree.map(lambda x: x[0], state)
+    iterations_done = np.shape(metrics["eval"]["eval/return_mean"])[1] * eval_every
     policy = networks.make_policy(args.policy, eval_env.observation_size, eval_env.action_size, eval_env.discrete,
                                   config.hidden_size)
     returns = np.asarray(jax.jit(lambda p, s, k: rollout.evaluate(eval_env, policy, p, s, k, args.eval_episodes))(
@@ -242,14 +251,17 @@ def cmd_expert(args) -> None:
     evaluation = {"task": args.env, "episodes": args.eval_episodes, "return_mean": float(returns.mean()),
                   "return_std": float(returns.std()), "random_return_mean": rand_mean,
                   "random_return_std": rand_std, "train_episode_length": train_env.episode_length,
-                  "iterations": iterations, "num_envs": config.num_envs,
+                  "iterations": iterations_done, "iterations_planned": iterations, "num_envs": config.num_envs,
                   "rollout_length": config.rollout_length, "max_kl": args.max_kl,
-                  "wall_seconds": time.time() - t0,
+                  "eval_curve": {"iterations": [eval_every * (i + 1) for i in range(iterations_done // eval_every)],
+                                 "return_mean": [float(x) for x in metrics["eval"]["eval/return_mean"][0]]},
+                  "wall_seconds": time.time() - t0,  # of this call (a resumed run's earlier calls not counted)
                   "environment": runner.environment_info()}
     policy_io.save_policy(out, state.policy_params, state.obs_stats, task=args.env, kind=args.policy,
                           hidden_size=config.hidden_size, observation_size=eval_env.observation_size,
                           action_size=eval_env.action_size, discrete=eval_env.discrete,
-                          extra={"trained_by": "trpo", "iterations": iterations, "max_kl": args.max_kl})
+                          extra={"trained_by": "trpo", "iterations": iterations_done, "max_kl": args.max_kl},
+                          overwrite=args.resume)
     (out / "evaluation.json").write_text(json.dumps(evaluation, indent=2))
     print(json.dumps({k: evaluation[k] for k in ("task", "episodes", "return_mean", "return_std")}))
 

@@ -27,10 +27,11 @@ class PolicyFileError(ValueError):
 
 
 def save_policy(directory, policy_params, obs_stats, *, task: str, kind: str, hidden_size: int,
-                observation_size: int, action_size: int, discrete: bool, extra: dict | None = None) -> Path:
-    """Writes the policy to `directory` (created; must not hold a policy already)."""
+                observation_size: int, action_size: int, discrete: bool, extra: dict | None = None,
+                overwrite: bool = False) -> Path:
+    """Writes the policy to `directory` (created; must not hold a policy already unless `overwrite`)."""
     directory = Path(directory).absolute()
-    if (directory / POLICY_FILE).exists():
+    if (directory / POLICY_FILE).exists() and not overwrite:
         raise FileExistsError(f"{directory} already holds a policy; choose another folder or remove it first")
     directory.mkdir(parents=True, exist_ok=True)
     meta = {"task": task, "kind": kind, "hidden_size": hidden_size, "observation_size": observation_size,

@@ -132,7 +132,7 @@ def _check_finite(metrics: dict, first_iteration: int, checkpoint_dir, last_save
 
 def run_training(config: train.TrainConfig, env, demos, seeds: int, seed: int = 0, log=print,
                  chunk_evals: int = 1, checkpoint_dir=None, checkpoint_every: int = 1, max_to_keep: int = 2,
-                 resume: bool = False, devices=None):
+                 resume: bool = False, devices=None, max_seconds: float | None = None):
     """Trains `seeds` seeds vmapped in one program; returns `(state, metrics)`, leading axis [S]: the
     metrics as numpy, the state as jax arrays on the devices (laid out as described below).
 
@@ -144,6 +144,10 @@ def run_training(config: train.TrainConfig, env, demos, seeds: int, seed: int = 
     `checkpoint_dir` that holds checkpoints is refused (FileExistsError). A chunk whose state turns
     non-finite raises `NonFiniteError`; it is not saved.
 
+    `max_seconds`: a wall-clock budget for this call's training. The run stops after the first chunk
+    that ends past it, saves a checkpoint there (with `checkpoint_dir`) and returns the iterations
+    done so far (`metrics` then cover fewer than `config.num_iterations`); `resume=True` continues it.
+
     `devices` (`train.make_mesh`: None for all visible, an int N for the first N, a list of devices
     or a `Mesh`): the env batch of every seed is sharded over them, one program for one device or
     many (`docs/devices.md`); the state's rollout leaves `[S, B, ...]` are split along B, everything
@@ -151,6 +155,8 @@ def run_training(config: train.TrainConfig, env, demos, seeds: int, seed: int = 
     multiple of the number of devices, or more devices are asked for than are visible.
     """
     chunk_iterations = config.eval_every * chunk_evals
+    if max_seconds is not None and not max_seconds > 0:
+        raise ValueError(f"max_seconds must be > 0, got {max_seconds}")
     if checkpoint_every < 1:
         raise ValueError(f"checkpoint_every must be >= 1, got {checkpoint_every}")
     if config.num_iterations % chunk_iterations:
@@ -205,12 +211,17 @@ def run_training(config: train.TrainConfig, env, demos, seeds: int, seed: int = 
             log(f"  iter {done:4d}/{config.num_iterations}  eval return {np.mean(ev):8.2f} +- {np.std(ev):6.2f} "
                 f"over {seeds} seeds  ({seconds[-1]:5.1f} s, total {time.time() - start:6.1f} s)")
             _check_finite(metrics, done - chunk_iterations + 1, checkpoint_dir, last_saved)
-            if ckpt is not None and ((c + 1) % checkpoint_every == 0 or done == config.num_iterations):
+            out_of_time = max_seconds is not None and time.time() - start > max_seconds
+            last = done == config.num_iterations or out_of_time
+            if ckpt is not None and ((c + 1) % checkpoint_every == 0 or last):
                 if len(chunks) > 1:
                     chunks = [jax.tree.map(lambda *xs: np.concatenate(xs, axis=1), *chunks)]
                 path = ckpt.save(done, state, chunks[0], info)
                 last_saved = done
                 log(f"  checkpoint: saved iteration {done} ({path})")
+            if out_of_time and done < config.num_iterations:
+                log(f"  stopped at iteration {done}/{config.num_iterations}: past the budget of {max_seconds:g} s")
+                break
     finally:
         if ckpt is not None:
             ckpt.close()

@@ -93,3 +93,35 @@ def test_shipped_hopper_expert_in_gymnasium(capsys):
                        "--deterministic"])
     assert status == 0
     assert json.loads(capsys.readouterr().out.strip().splitlines()[-1])["return_mean"] > 1000
+
+
+def test_cli_expert_stops_at_max_seconds_and_resumes_to_the_same_expert(tmp_path, capsys):
+    """`--max-seconds` stops after the first evaluation block past the budget and saves the expert as
+    it is; `--resume` continues to `--iterations` and ends with the parameters of an uninterrupted run."""
+    def expert(out, *extra):
+        argv = ["expert", "--env", "cartpole", "--out", str(out), "--iterations", "6", "--num-envs", "8",
+                "--rollout-length", "5", "--eval-every", "2", "--eval-episodes", "2", *extra]
+        assert cli.main(argv) == 0, capsys.readouterr().err
+        return json.loads((out / "evaluation.json").read_text())
+
+    stopped = expert(tmp_path / "a", "--max-seconds", "1e-9")
+    assert "stopped at iteration 2/6" in capsys.readouterr().out
+    assert (stopped["iterations"], stopped["iterations_planned"], stopped["rollout_length"]) == (2, 6, 5)
+    assert stopped["eval_curve"]["iterations"] == [2]
+    assert policy_io.read_policy_meta(tmp_path / "a")["iterations"] == 2
+    resumed = expert(tmp_path / "a", "--resume")
+    assert resumed["iterations"] == 6 and resumed["eval_curve"]["iterations"] == [2, 4, 6]
+    whole = expert(tmp_path / "b")
+    assert whole["eval_curve"] == resumed["eval_curve"]
+    _, params_a, _, _ = policy_io.load_policy(tmp_path / "a")
+    _, params_b, _, _ = policy_io.load_policy(tmp_path / "b")
+    for x, y in zip(jax.tree.leaves(params_a), jax.tree.leaves(params_b), strict=True):
+        np.testing.assert_array_equal(x, y)
+
+
+def test_run_training_refuses_a_budget_that_is_not_positive():
+    from simile_jax import runner, train
+
+    with pytest.raises(ValueError, match="max_seconds must be > 0"):
+        runner.run_training(train.TrainConfig(method="rl", num_envs=2), envs.make("cartpole"), None, seeds=1,
+                            max_seconds=0)
