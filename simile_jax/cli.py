@@ -65,6 +65,16 @@ def _positive_float(text):
     return value
 
 
+def _json_object(text):
+    try:
+        value = json.loads(text)
+    except json.JSONDecodeError as err:
+        raise argparse.ArgumentTypeError(f"must be a JSON object, got {text!r} ({err})") from None
+    if not isinstance(value, dict):
+        raise argparse.ArgumentTypeError(f"must be a JSON object ({{\"name\": value, ...}}), got {text!r}")
+    return value
+
+
 def _fraction(text):
     value = float(text)
     if not 0 < value <= 1:
@@ -110,6 +120,9 @@ def _build_parser() -> argparse.ArgumentParser:
     p.add_argument("--env", required=True, help="a task name, or gymnasium:ENV_ID for gymnasium's own env")
     p.add_argument("--episodes", type=_positive_int, default=50)
     p.add_argument("--max-steps", type=_positive_int, default=None, help="episode limit in gymnasium")
+    p.add_argument("--gym-kwargs", type=_json_object, default=None, metavar="JSON",
+                   help="keyword arguments of gymnasium.make, as a JSON object, e.g. "
+                        "'{\"include_cfrc_ext_in_observation\": false}' for Ant-v5")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--deterministic", action="store_true", help="take the mode, not a sample")
 
@@ -267,9 +280,10 @@ def cmd_expert(args) -> None:
 
 
 def evaluate_in_gymnasium(policy, params, obs_stats, meta: dict, env_id: str, episodes: int, seed: int,
-                          max_steps=None, deterministic=False):
+                          max_steps=None, deterministic=False, gym_kwargs=None):
     """True returns of the policy in gymnasium's own environment `env_id` (numpy loop); `meta` is the
-    policy's policy.json (its observation and action sizes must match the env's spaces)."""
+    policy's policy.json (its observation and action sizes must match the env's spaces). `gym_kwargs`
+    go to `gymnasium.make`."""
     import gymnasium
     import jax
     import jax.numpy as jnp
@@ -277,7 +291,9 @@ def evaluate_in_gymnasium(policy, params, obs_stats, meta: dict, env_id: str, ep
 
     from simile_jax import normalizer
 
-    kwargs = {"max_episode_steps": max_steps} if max_steps else {}
+    kwargs = dict(gym_kwargs or {})
+    if max_steps:
+        kwargs["max_episode_steps"] = max_steps
     # gymnasium warns before it refuses an old version (Hopper-v0): held back so that a refusal stays
     # one line, shown when the env is made.
     with warnings.catch_warnings(record=True) as held:
@@ -288,6 +304,9 @@ def evaluate_in_gymnasium(policy, params, obs_stats, meta: dict, env_id: str, ep
                              f"install them with `pip install 'simile-jax[gymnasium-mujoco]'`") from None
         except gymnasium.error.Error as err:
             raise UsageError(f"gymnasium cannot make {env_id!r}: {err}") from None
+        except TypeError as err:  # a keyword the env does not take
+            raise UsageError(f"gymnasium cannot make {env_id!r} with --gym-kwargs {json.dumps(gym_kwargs)}: "
+                             f"{err}") from None
     for w in held:
         warnings.showwarning(w.message, w.category, w.filename, w.lineno)
     obs_size, action_size, discrete = meta["observation_size"], meta["action_size"], policy.distribution.discrete
@@ -335,8 +354,10 @@ def cmd_eval(args) -> None:
     if args.env.startswith("gymnasium:"):
         env_id = args.env.split(":", 1)[1]
         returns = evaluate_in_gymnasium(policy, params, stats, meta, env_id, args.episodes, args.seed, args.max_steps,
-                                        args.deterministic)
+                                        args.deterministic, args.gym_kwargs)
     else:
+        if args.gym_kwargs is not None:
+            raise UsageError("--gym-kwargs applies to gymnasium:ENV_ID only")
         overrides = {"episode_length": args.max_steps} if args.max_steps else {}
         env = envs.make(args.env, **overrides)
         if meta["task"] != env.name:

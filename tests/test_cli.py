@@ -346,6 +346,30 @@ def test_eval_in_gymnasium_mujoco(capsys, hopper_policy_dir):
     assert result["episodes"] == 2 and np.isfinite(result["return_mean"]) and result["return_mean"] > 0
 
 
+def test_eval_in_gymnasium_passes_gym_kwargs(capsys):
+    """`--gym-kwargs` reaches gymnasium.make: Ant-v5 observes 105 values by default, 27 (ours) without
+    the contact forces, so the shipped ant expert runs there only with the keyword."""
+    from simile_jax import assets
+
+    argv = ["eval", "--policy", str(assets.expert_path("ant")), "--env", "gymnasium:Ant-v5", "--episodes", "1",
+            "--deterministic"]
+    run_error(capsys, argv, "the policy sees 27 observations", "(105,)")
+    status = cli.main(argv + ["--gym-kwargs", '{"include_cfrc_ext_in_observation": false}'])
+    out, _ = capsys.readouterr()
+    assert status == 0
+    result = json.loads(out.strip().splitlines()[-1])
+    assert result["episodes"] == 1 and np.isfinite(result["return_mean"])
+
+
+@pytest.mark.parametrize("value, message", [
+    ("{bad", "must be a JSON object, got '{bad'"),
+    ("[1]", "must be a JSON object"),
+])
+def test_gym_kwargs_that_are_not_a_json_object(capsys, hopper_policy_dir, value, message):
+    run_error(capsys, ["eval", "--policy", hopper_policy_dir, "--env", "gymnasium:Hopper-v5", "--gym-kwargs", value],
+              "--gym-kwargs", message)
+
+
 def test_eval_in_gymnasium_errors(capsys, monkeypatch, policy_dir, hopper_policy_dir):
     import gymnasium
 
@@ -358,6 +382,10 @@ def test_eval_in_gymnasium_errors(capsys, monkeypatch, policy_dir, hopper_policy
         run_error(capsys, ["eval", "--policy", hopper_policy_dir, "--env", "gymnasium:Hopper-v0"],
                   "gymnasium cannot make 'Hopper-v0'")
     assert not escaped, [str(w.message) for w in escaped]
+    run_error(capsys, ["eval", "--policy", hopper_policy_dir, "--env", "gymnasium:Hopper-v5", "--gym-kwargs",
+                       '{"bogus": 1}'], "gymnasium cannot make 'Hopper-v5' with --gym-kwargs {\"bogus\": 1}", "bogus")
+    run_error(capsys, ["eval", "--policy", hopper_policy_dir, "--env", "hopper", "--gym-kwargs", "{}"],
+              "--gym-kwargs applies to gymnasium:ENV_ID only")
 
     def missing(*args, **kwargs):
         raise gymnasium.error.DependencyNotInstalled("No module named 'imageio'")
