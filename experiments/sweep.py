@@ -4,8 +4,9 @@
         --values 1e-3 3e-4 1e-4 --seeds 3 --out experiments/results/acrobot_sweep_classifier_lr
 
 The float fields of `TrainConfig` (learning rates, KL bound, damping, discount, GAE lambda,
-entropy and reward coefficients) are array leaves, so `vmap` runs all values x seeds as one XLA
-program, in chunks of one evaluation block with a log line between chunks. Everything else is the
+entropy and reward coefficients, the policy's initial log-std) are array leaves, so `vmap` runs
+all values x seeds as one XLA program, in chunks of one evaluation block with a log line between
+chunks. Everything else is the
 task's default (`methods.TASK_DEFAULTS`), as in `simile-jax compare`, unless fixed for the whole
 sweep by `--set FIELD=VALUE` (static fields too, such as `classifier_steps=1`); the MuJoCo tasks
 need `--demos FILE`. Writes `sweep.json`: per
@@ -32,7 +33,7 @@ import numpy as np  # noqa: E402
 from simile_jax import assets, data, envs, runner, train  # noqa: E402
 
 TRACED = ("gamma", "gae_lambda", "max_kl", "cg_damping", "entropy_coef", "value_lr", "classifier_lr",
-          "classifier_weight_decay", "r_max")
+          "classifier_weight_decay", "r_max", "init_log_std")
 
 
 def _parse_fixed(parser, items: list[str]) -> dict:

@@ -72,6 +72,7 @@ class TrainConfig:
     max_kl: float = 0.01  # TRPO KL bound
     cg_damping: float = 0.1  # Fisher damping
     entropy_coef: float = 0.0  # entropy bonus lambda * H(pi) in the surrogate
+    init_log_std: float = 0.0  # the Gaussian policy's log-std at initialisation (continuous actions only)
     value_lr: float = 1e-3  # Adam learning rate of the value net
     classifier_lr: float = 1e-3  # Adam learning rate of the discriminator / reward net
     classifier_weight_decay: float = 1e-4  # decoupled weight decay of the discriminator / reward net
@@ -282,6 +283,9 @@ def make_trainer(config: TrainConfig, env, demos=None, mesh: jax.sharding.Mesh |
     def init(key):
         key_policy, key_value, key_classifier, key_env, key_run = jax.random.split(key, 5)
         policy_params = policy.init(key_policy)
+        if not env.discrete:
+            log_std = jnp.full_like(policy_params["log_std"], cfg.init_log_std)
+            policy_params = {**policy_params, "log_std": log_std}
         value_params = value_net.init(key_value)
         return TrainState(
             policy_params=policy_params,

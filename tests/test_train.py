@@ -128,3 +128,38 @@ def test_iterations_to_fraction():
     assert int(train.iterations_to_fraction(returns, its, 0.9, 200.0, 20.0)) == 30
     assert int(train.iterations_to_fraction(returns, its, 0.95, 200.0, 20.0)) == 40
     assert int(train.iterations_to_fraction(returns[:2], its[:2], 0.9, 200.0, 20.0)) == -1
+
+
+class _PointTask:
+    """A 1-D point pushed by a continuous action: the smallest continuous task."""
+
+    name = "point"
+    discrete = False
+    observation_size = 1
+    action_size = 1
+
+    def reset(self, key):
+        x = jax.random.uniform(key, (1,), minval=-1.0, maxval=1.0)
+        return x, x
+
+    def step(self, x, action):
+        x = x + 0.1 * jnp.clip(action, -1.0, 1.0)
+        return x, x, -jnp.abs(x[0]), jnp.abs(x[0]) > 2.0
+
+
+def test_init_log_std_sets_the_gaussian_policys_initial_noise():
+    """`init_log_std` is the policy's log-std at init (nothing else changes) and an iteration runs
+    from it; its default 0 gives the policy's own initialisation (unit std)."""
+    env = envs.Env(_PointTask(), episode_length=10)
+    for kind in ("mlp", "lstm"):
+        config = small_config(method="rl", policy=kind, eval_every=1, num_iterations=1)
+        default = jax.jit(train.make_trainer(config, env).init)(jax.random.key(0))
+        low = jax.jit(train.make_trainer(config.replace(init_log_std=-1.5), env).init)(jax.random.key(0))
+        np.testing.assert_array_equal(default.policy_params["log_std"], np.zeros(1, np.float32))
+        np.testing.assert_array_equal(low.policy_params["log_std"], np.full(1, -1.5, np.float32))
+        for a, b in zip(jax.tree.leaves({**default.policy_params, "log_std": 0}),
+                        jax.tree.leaves({**low.policy_params, "log_std": 0}), strict=True):
+            np.testing.assert_array_equal(a, b)  # nothing else changes
+        trainer = train.make_trainer(config.replace(init_log_std=-1.5), env)
+        _, metrics = jax.jit(trainer.iteration)(low)
+        assert np.isfinite(np.asarray(metrics["trpo/kl"]))
