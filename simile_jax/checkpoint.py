@@ -186,12 +186,14 @@ class Checkpoints:
         as_numpy = lambda d: {k: np.asarray(v) for k, v in d.items()}
         return as_numpy(items["state"]), as_numpy(items["history"]), items["run"]
 
-    def restore(self, state_like, config: dict | None = None):
+    def restore(self, state_like, config: dict | None = None, defaults: dict | None = None):
         """`(step, state, metrics, config)` of the latest intact step.
 
         `state_like`: a state of the same structure (e.g. the run's `init` output): its shapes,
         dtypes and key types define what is read, and its zero-size leaves are reused. If `config` is
-        given, the stored one must equal it. Damaged steps are skipped with a `CheckpointWarning`;
+        given, the stored one must equal it, except that a key the stored config lacks matches where
+        `config` holds its value in `defaults` (a setting added after the checkpoint was written,
+        whose default is the old behaviour). Damaged steps are skipped with a `CheckpointWarning`;
         `CheckpointError` if none is intact or the checkpoint belongs to another run.
         """
         steps = self.steps()
@@ -205,15 +207,18 @@ class Checkpoints:
                 warnings.warn(f"checkpoint step {step} is damaged, skipped: {reason}", CheckpointWarning,
                               stacklevel=2)
                 continue
-            return (step,) + self._read(step, state_like, config)
+            return (step,) + self._read(step, state_like, config, defaults or {})
         raise CheckpointError(f"no intact checkpoint in {self.directory}: " + "; ".join(damaged))
 
-    def _read(self, step: int, state_like, config):
+    def _read(self, step: int, state_like, config, defaults: dict):
         where = self.directory / str(step)
         saved, history, run = self._items(step)
-        if config is not None and run["config"] != config:
-            diff = sorted(k for k in set(config) | set(run["config"]) if config.get(k) != run["config"].get(k))
-            detail = ", ".join(f"{k}: {run['config'].get(k)!r} there, {config.get(k)!r} here" for k in diff[:4])
+        stored = run["config"]
+        if config is not None:
+            stored = {**{k: v for k, v in defaults.items() if k in config and k not in stored}, **stored}
+        if config is not None and stored != config:
+            diff = sorted(k for k in set(config) | set(stored) if config.get(k) != stored.get(k))
+            detail = ", ".join(f"{k}: {stored.get(k)!r} there, {config.get(k)!r} here" for k in diff[:4])
             raise CheckpointError(f"{where} was written by another run ({detail}); resume with the same options "
                                   f"or choose another output folder")
         expected = {k: (v.shape, v.dtype) for k, v in jax.eval_shape(_payload, state_like).items()}

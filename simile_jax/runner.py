@@ -189,7 +189,7 @@ def run_training(config: train.TrainConfig, env, demos, seeds: int, seed: int = 
     done, chunks, last_saved, seconds = 0, [], None, []
     try:
         if resume:
-            done, state, restored, _ = ckpt.restore(state, info)
+            done, state, restored, _ = ckpt.restore(state, info, defaults=config_dict(train.TrainConfig()))
             state = jax.device_put(state, shardings)
             if done % chunk_iterations or done > config.num_iterations:
                 raise checkpoint.CheckpointError(f"{checkpoint_dir / str(done)} is at iteration {done}, not a chunk "

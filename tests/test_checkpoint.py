@@ -181,6 +181,19 @@ def test_checkpoints_of_another_run_are_refused(saved):
         ck.restore({"params": fake_state(0)["params"]}, CONFIG)
 
 
+def test_a_setting_added_later_matches_at_its_default(saved):
+    """A checkpoint written before a config key existed resumes where this run holds the key's
+    default, and is refused where it holds anything else."""
+    newer = dict(CONFIG, init_log_std=0.0)
+    with checkpoint.Checkpoints(saved) as ck:
+        step, _, _, _ = ck.restore(fake_state(0), newer, defaults={"init_log_std": 0.0, "num_envs": 100})
+        assert step == 3
+        with pytest.raises(checkpoint.CheckpointError, match="init_log_std: 0.0 there, -1.0 here"):
+            ck.restore(fake_state(0), dict(newer, init_log_std=-1.0), defaults={"init_log_std": 0.0})
+        with pytest.raises(checkpoint.CheckpointError, match="init_log_std: None there, 0.0 here"):
+            ck.restore(fake_state(0), newer)  # without defaults: exact match only
+
+
 def test_an_unfinished_orbax_write_is_ignored(saved):
     """orbax writes a step into a temporary folder and renames it when done: a kill before leaves that."""
     partial = saved / "4.orbax-checkpoint-tmp"
