@@ -6,12 +6,11 @@
 The float fields of `TrainConfig` (learning rates, KL bound, damping, discount, GAE lambda,
 entropy and reward coefficients, the policy's initial log-std) are array leaves, so `vmap` runs
 all values x seeds as one XLA program, in chunks of one evaluation block with a log line between
-chunks. Everything else is the
-task's default (`methods.TASK_DEFAULTS`), as in `simile-jax compare`, unless fixed for the whole
-sweep by `--set FIELD=VALUE` (static fields too, such as `classifier_steps=1`); the MuJoCo tasks
-need `--demos FILE`. Writes `sweep.json`: per
-value, the final true return and normalised score over seeds, the iterations to 90% and 95%
-of the expert, and the evaluation curve.
+chunks. Everything else is the task's default (`methods.TASK_DEFAULTS`), as in `simile-jax
+compare`, unless fixed for the whole sweep by `--set FIELD=VALUE` (static fields too, such as
+`classifier_steps=1`); the MuJoCo tasks need `--demos FILE`. Writes `sweep.json`: per value, the
+final true return and normalised score over seeds, the iterations to 90% and 95% of the expert,
+and the evaluation curve.
 """
 
 from __future__ import annotations

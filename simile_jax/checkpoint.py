@@ -213,14 +213,13 @@ class Checkpoints:
     def _read(self, step: int, state_like, config, defaults: dict):
         where = self.directory / str(step)
         saved, history, run = self._items(step)
-        stored = run["config"]
         if config is not None:
-            stored = {**{k: v for k, v in defaults.items() if k in config and k not in stored}, **stored}
-        if config is not None and stored != config:
-            diff = sorted(k for k in set(config) | set(stored) if config.get(k) != stored.get(k))
-            detail = ", ".join(f"{k}: {stored.get(k)!r} there, {config.get(k)!r} here" for k in diff[:4])
-            raise CheckpointError(f"{where} was written by another run ({detail}); resume with the same options "
-                                  f"or choose another output folder")
+            stored = {**{k: defaults[k] for k in config if k in defaults}, **run["config"]}
+            if stored != config:
+                diff = sorted(k for k in set(config) | set(stored) if config.get(k) != stored.get(k))
+                detail = ", ".join(f"{k}: {stored.get(k)!r} there, {config.get(k)!r} here" for k in diff[:4])
+                raise CheckpointError(f"{where} was written by another run ({detail}); resume with the same "
+                                      f"options or choose another output folder")
         expected = {k: (v.shape, v.dtype) for k, v in jax.eval_shape(_payload, state_like).items()}
         if run["state"] != _describe(state_like) or {k: (v.shape, v.dtype) for k, v in saved.items()} != expected:
             raise CheckpointError(f"{where} holds a training state of another structure than this run's")
