@@ -1,6 +1,7 @@
 """`simile-jax reproduce`: run a declarative grid of tasks x methods x seeds into one results folder.
 
-The grid is a TOML file (default `experiments/table1.toml`, sections `full`, `ablation`, `quick`, `hidden`).
+The grid is a TOML file (default `experiments/table1.toml`, sections `full`, `ablation`, `quick`, `hidden`,
+`hidden_mjx`, `mjx_cpu`).
 Each (task, method) is one program with its seeds vmapped; its results go to
 `RESULTS/TASK/METHOD/` (`evaluation.json`, `eval_curve.csv`, `metrics.csv`, a learning curve).
 `RESULTS/index.json` lists every finished run with its config, versions, device and time, and
@@ -20,7 +21,7 @@ from pathlib import Path
 from simile_jax import assets, data, envs, methods, runner
 
 DEFAULT_GRID = Path(__file__).resolve().parent.parent / "experiments" / "table1.toml"
-SECTIONS = ("full", "ablation", "quick", "hidden", "hidden_mjx")
+SECTIONS = ("full", "ablation", "quick", "hidden", "hidden_mjx", "mjx_cpu")
 
 
 @dataclass(frozen=True)
@@ -32,6 +33,7 @@ class Grid:
     seeds: dict[str, int]
     iterations: dict[str, int] = field(default_factory=dict)
     num_envs: dict[str, int] = field(default_factory=dict)
+    eval_every: dict[str, int] = field(default_factory=dict)  # iterations between true-reward evaluations
     shifts: dict[str, list[dict]] = field(default_factory=dict)  # task -> overrides of shifted evaluations
 
 
@@ -61,7 +63,7 @@ def load_grid(path: Path = DEFAULT_GRID, section: str = "full") -> Grid:
         for o in overrides:
             envs.make(t, **o)  # ValueError naming the valid overrides, before anything runs
     return Grid(tasks, names, per_task, dict(spec.get("iterations", {})), dict(spec.get("num_envs", {})),
-                {t: o for t, o in shifts.items() if o})
+                dict(spec.get("eval_every", {})), {t: o for t, o in shifts.items() if o})
 
 
 def check(tasks, names) -> None:
@@ -79,7 +81,7 @@ def select(grid: Grid, tasks=None, names=None, seeds: int | None = None) -> Grid
     tasks, names = tuple(tasks or grid.tasks), tuple(names or grid.methods)
     check(tasks, names)
     per_task = {t: seeds or grid.seeds.get(t, 1) for t in tasks}
-    return Grid(tasks, names, per_task, grid.iterations, grid.num_envs, grid.shifts)
+    return Grid(tasks, names, per_task, grid.iterations, grid.num_envs, grid.eval_every, grid.shifts)
 
 
 def _demos_file(task: str, demos_dir: Path | None) -> Path:
@@ -151,6 +153,7 @@ def reproduce(grid: Grid, root: Path, demos_dir: Path | None = None, seed: int =
                 summary = runner.train_imitation(task, method, env, demos, seeds, out, seed=seed, log=log,
                                                  num_iterations=grid.iterations.get(task),
                                                  num_envs=grid.num_envs.get(task),
+                                                 eval_every=grid.eval_every.get(task),
                                                  shifts=grid.shifts.get(task, ()))
             runs.append({"task": task, "method": method, "seeds": seeds, "path": f"{task}/{method}",
                          "demos": str(demos_files[task]), "finished": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
