@@ -6,7 +6,9 @@ Each (task, method) is one program with its seeds vmapped; its results go to
 `RESULTS/TASK/METHOD/` (`evaluation.json`, `eval_curve.csv`, `metrics.csv`, a learning curve).
 `RESULTS/index.json` lists every finished run with its config, versions, device and time, and
 `RESULTS/results.csv` has one row per run. Running the same command again skips the runs already
-finished, so an interrupted grid resumes where it stopped; nothing in the folder is deleted.
+finished, and a GAIL or IRL run that was interrupted resumes from its last checkpoint
+(`RESULTS/TASK/METHOD/checkpoints/`, one per evaluation block, the last two kept), so an interrupted
+grid resumes where it stopped; nothing in the folder is deleted.
 """
 
 from __future__ import annotations
@@ -18,7 +20,7 @@ import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from simile_jax import assets, data, envs, methods, runner
+from simile_jax import assets, checkpoint, data, envs, methods, runner
 
 DEFAULT_GRID = Path(__file__).resolve().parent.parent / "experiments" / "table1.toml"
 SECTIONS = ("full", "ablation", "quick", "hidden", "hidden_mjx", "mjx_cpu")
@@ -102,6 +104,7 @@ def _open_results(root: Path) -> list[dict]:
         raise FileExistsError(f"{root} is not empty and holds no index.json of a reproduce run; "
                               f"choose another results folder")
     root.mkdir(parents=True, exist_ok=True)
+    _write_index(root, [])  # so that a folder whose first run is interrupted can be resumed
     return []
 
 
@@ -149,8 +152,11 @@ def reproduce(grid: Grid, root: Path, demos_dir: Path | None = None, seed: int =
             if method.startswith("bc"):
                 summary = runner.train_bc(task, env, demos, seeds, out, simile=method == "bc+simile", seed=seed,
                                           log=log)
-            else:
+            else:  # checkpointed after every evaluation block: an interrupted run resumes from its last one
+                checkpoints = out / "checkpoints"
                 summary = runner.train_imitation(task, method, env, demos, seeds, out, seed=seed, log=log,
+                                                 checkpoint_dir=checkpoints,
+                                                 resume=bool(checkpoint.steps_in(checkpoints)),
                                                  num_iterations=grid.iterations.get(task),
                                                  num_envs=grid.num_envs.get(task),
                                                  eval_every=grid.eval_every.get(task),

@@ -2,6 +2,7 @@
 
 import json
 import re
+import shutil
 
 import numpy as np
 import pytest
@@ -86,6 +87,23 @@ def test_reproduce_resumes_and_reports(tmp_path):
     assert "177.19 +- 52.83" in text  # the paper's BC row, which we did not run
     assert (root / "figures" / "curve_cartpole.png").stat().st_size > 0
     assert "## Hidden information" in text and "| cartpole | masspole=0.5 | gail |" in text
+
+
+def test_interrupted_run_resumes_from_its_checkpoint(tmp_path):
+    path = tmp_path / "grid.toml"
+    path.write_text(GRID.replace("shifted = { cartpole = [{ masspole = 0.5 }] }\n", ""))
+    grid = reproduce.load_grid(path, "tiny")
+    root = tmp_path / "results"
+    whole = reproduce.reproduce(grid, root, log=lambda _: None)[0]["summary"]
+    checkpoints = root / "cartpole" / "gail" / "checkpoints"
+    assert sorted(p.name for p in checkpoints.iterdir()) == ["10", "5"]
+    # as if killed during the second evaluation block: its checkpoint and the index entry are missing
+    shutil.rmtree(checkpoints / "10")
+    (root / "index.json").write_text(json.dumps({"runs": []}))
+    lines = []
+    resumed = reproduce.reproduce(grid, root, log=lines.append)[0]["summary"]
+    assert any("resuming from iteration 5/10" in line for line in lines)
+    assert resumed["final_return"]["values"] == whole["final_return"]["values"]
 
 
 def test_confidence_interval_by_hand():
