@@ -14,10 +14,10 @@ grid resumes where it stopped; nothing in the folder is deleted.
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 import time
 import tomllib
-from dataclasses import dataclass, field
 from pathlib import Path
 
 from simile_jax import assets, checkpoint, data, envs, methods, runner
@@ -26,17 +26,17 @@ DEFAULT_GRID = Path(__file__).resolve().parent.parent / "experiments" / "table1.
 SECTIONS = ("full", "ablation", "quick", "hidden", "hidden_mjx", "mjx_cpu")
 
 
-@dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True)
 class Grid:
     """Tasks x methods, seeds per task, and per-task overrides of the task defaults."""
 
     tasks: tuple[str, ...]
     methods: tuple[str, ...]
     seeds: dict[str, int]
-    iterations: dict[str, int] = field(default_factory=dict)
-    num_envs: dict[str, int] = field(default_factory=dict)
-    eval_every: dict[str, int] = field(default_factory=dict)  # iterations between true-reward evaluations
-    shifts: dict[str, list[dict]] = field(default_factory=dict)  # task -> overrides of shifted evaluations
+    iterations: dict[str, int] = dataclasses.field(default_factory=dict)
+    num_envs: dict[str, int] = dataclasses.field(default_factory=dict)
+    eval_every: dict[str, int] = dataclasses.field(default_factory=dict)  # iterations between true-reward evaluations
+    shifts: dict[str, list[dict]] = dataclasses.field(default_factory=dict)  # task -> overrides of shifted evaluations
 
 
 def _family(task: str) -> str:
@@ -83,7 +83,7 @@ def select(grid: Grid, tasks=None, names=None, seeds: int | None = None) -> Grid
     tasks, names = tuple(tasks or grid.tasks), tuple(names or grid.methods)
     check(tasks, names)
     per_task = {t: seeds or grid.seeds.get(t, 1) for t in tasks}
-    return Grid(tasks, names, per_task, grid.iterations, grid.num_envs, grid.eval_every, grid.shifts)
+    return dataclasses.replace(grid, tasks=tasks, methods=names, seeds=per_task)
 
 
 def _demos_file(task: str, demos_dir: Path | None) -> Path:
