@@ -147,6 +147,9 @@ def _build_parser() -> argparse.ArgumentParser:
     p.add_argument("--iterations", type=_positive_int, default=None)
     p.add_argument("--num-envs", type=_positive_int, default=None)
     p.add_argument("--rollout-length", type=_positive_int, default=None, help="steps per env per iteration")
+    p.add_argument("--classifier-window", type=_positive_int, default=None,
+                   help="steps per window of the discriminator / reward net, a divisor of the rollout length "
+                        "(default: the whole rollout)")
     p.add_argument("--hidden-size", type=_positive_int, default=None, help="units per hidden layer")
     p.add_argument("--eval-every", type=_positive_int, default=None, help="iterations between evaluations")
     p.add_argument("--eval-episodes", type=_positive_int, default=None, help="episodes per evaluation")
@@ -412,6 +415,7 @@ def cmd_train(args) -> None:
                                          checkpoint_dir=directory, checkpoint_every=args.checkpoint_every or 1,
                                          resume=args.resume, devices=mesh, num_iterations=args.iterations,
                                          num_envs=args.num_envs, rollout_length=args.rollout_length,
+                                         classifier_window=args.classifier_window,
                                          hidden_size=args.hidden_size, eval_every=args.eval_every,
                                          eval_episodes=args.eval_episodes, fisher_fraction=args.fisher_fraction)
     print(json.dumps({k: summary[k] for k in ("task", "method", "seeds", "final_return")}))

@@ -52,7 +52,10 @@ class TrainConfig:
     fusion: str = _static("none")  # per-step output fusion: "none" or "adaboost"
     reward_form: str = _static("positive")  # reward sign: "positive" (GAIL -log(1-D), IRL R + r_max) or "negative"
     num_envs: int = _static(100)  # B, parallel environments
-    rollout_length: int = _static(50)  # T, steps per env per iteration (also the classifier window)
+    rollout_length: int = _static(50)  # T, steps per env per iteration
+    # W, steps per window of the classifier (its LSTM starts each window afresh; AdaBoost fuses W
+    # per-step outputs): a divisor of T, each env's T steps cut into T / W windows; 0: W = T
+    classifier_window: int = _static(0)
     num_iterations: int = _static(100)  # total iterations of `train`
     eval_every: int = _static(10)  # iterations between evaluations on the true reward
     eval_episodes: int = _static(16)  # episodes per evaluation
@@ -100,6 +103,10 @@ def validate_config(config: TrainConfig) -> None:
                  "value_epochs", "value_minibatches", "classifier_steps", "cg_iters", "backtrack_iters"):
         if int(getattr(config, name)) < 1:
             raise ValueError(f"{name} must be >= 1, got {getattr(config, name)}")
+    window = int(config.classifier_window)
+    if window < 0 or window > config.rollout_length or (window and config.rollout_length % window):
+        raise ValueError(f"classifier_window must divide rollout_length ({config.rollout_length}) or be 0 "
+                         f"(the whole rollout), got {config.classifier_window}")
     if not 0.0 < float(config.fisher_fraction) <= 1.0:
         raise ValueError(f"fisher_fraction must be in (0, 1], got {config.fisher_fraction}")
     if config.num_iterations % config.eval_every:
@@ -269,15 +276,16 @@ def make_trainer(config: TrainConfig, env, demos=None, mesh: jax.sharding.Mesh |
 
     learner = None
     expert = None
+    W = cfg.classifier_window or T
     if cfg.method != "rl":
-        expert = expert_data(demos, T)
+        expert = expert_data(demos, W)
         net = networks.make_classifier(cfg.classifier, env.observation_size, env.action_size, env.discrete,
                                        cfg.hidden_size, cfg.lstm_unroll)
         if cfg.method == "gail":
-            learner = classifier.make_gail(net, T, cfg.classifier_lr, cfg.classifier_steps, cfg.fusion,
+            learner = classifier.make_gail(net, W, cfg.classifier_lr, cfg.classifier_steps, cfg.fusion,
                                            cfg.reward_form, cfg.classifier_weight_decay)
         else:
-            learner = classifier.make_irl(net, T, cfg.classifier_lr, cfg.classifier_steps, cfg.fusion, cfg.r_max,
+            learner = classifier.make_irl(net, W, cfg.classifier_lr, cfg.classifier_steps, cfg.fusion, cfg.r_max,
                                           cfg.classifier_weight_decay, cfg.reward_form)
 
     def init(key):
@@ -299,15 +307,11 @@ def make_trainer(config: TrainConfig, env, demos=None, mesh: jax.sharding.Mesh |
         )
 
     def learned_reward(state, traj, key):
-        policy_batch = classifier.SequenceBatch(
-            obs=(traj.obs - expert.obs_mean) / expert.obs_std,
-            action=traj.action,
-            reset=traj.reset.at[0].set(1.0),
-            mask=jnp.ones((T, B), jnp.float32),
-        )
-        expert_batch = classifier.sample_expert_windows(key, expert.obs, expert.actions, expert.lengths, T, B)
+        policy_batch = policy_windows((traj.obs - expert.obs_mean) / expert.obs_std, traj.action, traj.reset, W)
+        expert_batch = classifier.sample_expert_windows(key, expert.obs, expert.actions, expert.lengths, W,
+                                                        B * (T // W))
         classifier_state, metrics = learner.update(state.classifier_state, expert_batch, policy_batch)
-        return classifier_state, learner.reward(classifier_state, policy_batch), metrics
+        return classifier_state, steps_of(learner.reward(classifier_state, policy_batch), T), metrics
 
     def iteration(state: TrainState):
         key, key_rollout, key_expert, key_value = jax.random.split(state.key, 4)
@@ -341,13 +345,19 @@ def make_trainer(config: TrainConfig, env, demos=None, mesh: jax.sharding.Mesh |
 
         old_dist = jax.lax.stop_gradient(traj.dist_params)
 
-        def surrogate(params):
-            d = dist_params_of(params)
+        def surrogate_of(d):
             ratio = jnp.exp(dist.log_prob(d, traj.action) - traj.log_prob)
             return jnp.mean(ratio * adv_n) + cfg.entropy_coef * jnp.mean(dist.entropy(d))
 
+        def surrogate(params):
+            return surrogate_of(dist_params_of(params))
+
         def mean_kl(params):
             return jnp.mean(dist.kl(old_dist, dist_params_of(params)))
+
+        def surrogate_and_kl(params):  # one replay of the sequences per line-search candidate
+            d = dist_params_of(params)
+            return surrogate_of(d), jnp.mean(dist.kl(old_dist, d))
 
         carry_f, sequences_f = start_carry, (obs_n, traj.prev_action, traj.reset, old_dist)
         if fisher_envs < B:  # the Fisher of a random subset of whole env sequences
@@ -361,7 +371,8 @@ def make_trainer(config: TrainConfig, env, demos=None, mesh: jax.sharding.Mesh |
         with jax.named_scope("trpo"):
             fvp = trpo.make_gauss_newton_fvp(fisher_dist_params_of, lambda d: jnp.mean(dist.kl(old_dist_f, d)),
                                              state.policy_params, trpo_config.cg_damping)
-            policy_params, info = trpo.trpo_step(surrogate, mean_kl, state.policy_params, trpo_config, fvp)
+            policy_params, info = trpo.trpo_step(surrogate, mean_kl, state.policy_params, trpo_config, fvp,
+                                                 surrogate_and_kl)
         with jax.named_scope("value_fit"):
             value_params, value_opt_state, value_loss = trpo.value_regression(
                 value_net.apply, value_opt, state.value_params, state.value_opt_state,
@@ -412,6 +423,31 @@ def make_trainer(config: TrainConfig, env, demos=None, mesh: jax.sharding.Mesh |
         return state, {"train": metrics, "eval": evals}
 
     return Trainer(init=init, iteration=iteration, run=run, evaluate=evaluate)
+
+
+def windows_of(x: jax.Array, window: int) -> jax.Array:
+    """Cuts each env's T steps into T / W windows: `[T, B, ...] -> [W, B * T / W, ...]`, column
+    `b * T / W + j` holding steps `j W .. j W + W - 1` of env `b` (env-major, so a batch split over
+    devices along B stays split along the windows)."""
+    T, B = x.shape[:2]
+    x = x.reshape((T // window, window, B) + x.shape[2:])
+    return jnp.moveaxis(x, 0, 2).reshape((window, B * (T // window)) + x.shape[3:])
+
+
+def steps_of(x: jax.Array, rollout_length: int) -> jax.Array:
+    """The inverse of `windows_of`: `[W, B * T / W, ...] -> [T, B, ...]`."""
+    W, n = x.shape[:2]
+    per_env = rollout_length // W
+    x = x.reshape((W, n // per_env, per_env) + x.shape[2:])
+    return jnp.moveaxis(x, 2, 0).reshape((rollout_length, n // per_env) + x.shape[3:])
+
+
+def policy_windows(obs: jax.Array, action: jax.Array, reset: jax.Array, window: int) -> classifier.SequenceBatch:
+    """The classifier's batch of the policy's rollout: obs `[T, B, O]` (normalised), action `[T, B(, A)]`
+    and reset `[T, B]` as `B * T / W` windows of W steps (`windows_of`), each starting afresh."""
+    reset = windows_of(reset, window).at[0].set(1.0)
+    return classifier.SequenceBatch(obs=windows_of(obs, window), action=windows_of(action, window), reset=reset,
+                                    mask=jnp.ones(reset.shape, jnp.float32))
 
 
 def fisher_env_count(fraction: float, num_envs: int) -> int:

@@ -228,6 +228,7 @@ def trpo_step(
     params: Params,
     config: TRPOConfig = TRPOConfig(),  # noqa: B008 - frozen, immutable default
     fvp: Callable[[Params], Params] | None = None,
+    surrogate_and_kl_fn: Callable[[Params], tuple[jax.Array, jax.Array]] | None = None,
 ) -> tuple[Params, TRPOInfo]:
     """One TRPO update of ``params`` (any pytree of float arrays).
 
@@ -238,6 +239,9 @@ def trpo_step(
       config: :class:`TRPOConfig`.
       fvp: ``v -> (F + cg_damping I) v`` at ``params``, e.g. :func:`make_gauss_newton_fvp`; by default
         :func:`make_fisher_vector_product` of ``kl_fn`` with ``config.cg_damping``.
+      surrogate_and_kl_fn: ``p -> (surrogate_fn(p), kl_fn(p))`` in one pass, for the line search's
+        candidates; by default the two functions are called apart. Give it where both come from the
+        same forward pass (a recurrent policy replays its sequences once per candidate, not twice).
 
     Returns:
       ``(new_params, info)``. A candidate ``params + backtrack_ratio**k * full_step`` is accepted, for
@@ -273,11 +277,14 @@ def trpo_step(
     def cond(s: _Search):
         return usable & ~s.accepted & (s.k < backtrack_iters)
 
+    if surrogate_and_kl_fn is None:
+        surrogate_and_kl_fn = lambda p: (surrogate_fn(p), kl_fn(p))  # noqa: E731
+
     def body(s: _Search):
         fraction = ratio ** s.k.astype(dtype)
         candidate = jax.tree.map(lambda p, d: p + fraction.astype(p.dtype) * d, params, full_step)
-        surr = jnp.asarray(surrogate_fn(candidate)).astype(dtype)
-        kl = jnp.asarray(kl_fn(candidate)).astype(dtype)
+        surr, kl = surrogate_and_kl_fn(candidate)
+        surr, kl = jnp.asarray(surr).astype(dtype), jnp.asarray(kl).astype(dtype)
         improvement = surr - surr_old
         finite = jnp.isfinite(surr) & jnp.isfinite(kl)
         ok = finite & (improvement > 0) & (kl <= max_kl)

@@ -100,6 +100,8 @@ def test_hyperparameters_are_traced_leaves(env, demos):
     (dict(num_iterations=7, eval_every=3), "multiple of eval_every"), (dict(gamma=1.5), "gamma"),
     (dict(max_kl=0.0), "max_kl"), (dict(method="rl", fusion="adaboost"), "adaboost"),
     (dict(fisher_fraction=0.0), "fisher_fraction"), (dict(fisher_fraction=1.5), "fisher_fraction"),
+    (dict(classifier_window=3), "classifier_window"), (dict(classifier_window=20), "classifier_window"),
+    (dict(classifier_window=-1), "classifier_window"),
 ])
 def test_bad_configs_are_refused(env, demos, change, message):
     with pytest.raises(ValueError, match=message):
@@ -163,3 +165,45 @@ def test_init_log_std_sets_the_gaussian_policys_initial_noise():
         trainer = train.make_trainer(config.replace(init_log_std=-1.5), env)
         _, metrics = jax.jit(trainer.iteration)(low)
         assert np.isfinite(np.asarray(metrics["trpo/kl"]))
+
+
+def test_windows_of_cuts_each_envs_steps_like_a_loop():
+    T, B, W = 12, 3, 4
+    x = np.arange(T * B * 2, dtype=np.float32).reshape(T, B, 2)
+    windows = np.asarray(train.windows_of(jnp.asarray(x), W))
+    assert windows.shape == (W, B * T // W, 2)
+    for b in range(B):
+        for j in range(T // W):
+            np.testing.assert_array_equal(windows[:, b * (T // W) + j], x[j * W:(j + 1) * W, b])
+    np.testing.assert_array_equal(np.asarray(train.steps_of(jnp.asarray(windows), T)), x)
+    np.testing.assert_array_equal(np.asarray(train.windows_of(jnp.asarray(x), T)), x)  # W = T: unchanged
+
+
+def test_classifier_window_scores_each_window_from_a_fresh_carry(env, demos):
+    """With W < T the recurrent classifier's reward of steps jW .. jW + W - 1 of an env is what it
+    gives that window alone; the learner's AdaBoost weights have W entries; training runs."""
+    from simile_jax import classifier as classifier_lib
+    T, B, W = 10, 3, 5
+    net = networks.make_classifier("lstm", env.observation_size, env.action_size, True, 8)
+    learner = classifier_lib.make_gail(net, W, 1e-3, fusion="adaboost")
+    state = learner.init(jax.random.key(0))
+    state = state._replace(alphas=jnp.linspace(0.5, 1.5, W))
+    obs = jax.random.normal(jax.random.key(1), (T, B, env.observation_size))
+    action = jax.random.randint(jax.random.key(2), (T, B), 0, 2)
+    reset = jnp.zeros((T, B)).at[7, 1].set(1.0)  # an episode starts at step 7 of env 1
+    reward = np.asarray(train.steps_of(learner.reward(state, train.policy_windows(obs, action, reset, W)), T))
+    for b in range(B):
+        for j in range(T // W):
+            steps = slice(j * W, (j + 1) * W)
+            alone = classifier_lib.SequenceBatch(obs[steps, b:b + 1], action[steps, b:b + 1],
+                                                 reset[steps, b:b + 1].at[0].set(1.0), jnp.ones((W, 1)))
+            np.testing.assert_allclose(reward[steps, b], np.asarray(learner.reward(state, alone))[:, 0], rtol=1e-5,
+                                       atol=1e-6)
+    whole = np.asarray(learner.reward(state._replace(alphas=jnp.ones(W)), train.policy_windows(obs, action, reset, W)))
+    assert not np.allclose(whole[:, 0], whole[:, 1])  # windows differ: the test can tell them apart
+
+    config = small_config(**SIMILE, classifier_window=W)
+    trainer = train.make_trainer(config, env, demos)
+    state, metrics = jax.jit(trainer.iteration)(jax.jit(trainer.init)(jax.random.key(0)))
+    assert state.classifier_state.alphas.shape == (W,)
+    assert np.isfinite(float(metrics["reward_mean"])) and np.isfinite(float(metrics["trpo/kl"]))

@@ -446,6 +446,34 @@ def test_trpo_rejection_returns_old_params_bitwise(case):
     assert bool(ok.accepted)
 
 
+def test_trpo_combined_line_search_function_gives_the_same_step_and_replaces_both():
+    """`surrogate_and_kl_fn` serves the line search alone (the two functions are then traced only for
+    the gradient and the Fisher) and yields the step the two separate functions give (up to rounding:
+    XLA fuses the two programs differently)."""
+    params = init_policy(11)
+    obs, act, adv = bandit_batch(jax.random.key(12), params)
+    surrogate_fn, kl_fn = bandit_fns(params, obs, act, adv)
+    config = trpo.TRPOConfig(max_kl=0.005)
+    traced = {"surrogate": 0, "kl": 0, "both": 0}
+
+    def counted(name, fn):
+        def wrapped(p):
+            traced[name] += 1
+            return fn(p)
+        return wrapped
+
+    both = counted("both", lambda p: (surrogate_fn(p), kl_fn(p)))
+    step = jax.jit(lambda p: trpo.trpo_step(counted("surrogate", surrogate_fn), counted("kl", kl_fn), p, config,
+                                            surrogate_and_kl_fn=both))
+    combined, info = step(params)
+    assert traced == {"surrogate": 1, "kl": 1, "both": 1}  # gradient, Fisher, one line-search body
+    separate, info_separate = jit_bandit_step(params, obs, act, adv, config)
+    assert bool(info.accepted) and float(info.step_fraction) == float(info_separate.step_fraction)
+    for a, b in zip(jax.tree.leaves(combined), jax.tree.leaves(separate)):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-5, atol=1e-7)
+    np.testing.assert_allclose(float(info.kl), float(info_separate.kl), rtol=1e-4)
+
+
 def test_trpo_info_types():
     params = init_policy(7)
     _, info = jit_bandit_step(params, *bandit_batch(jax.random.key(8), params), trpo.TRPOConfig())
