@@ -469,7 +469,7 @@ def test_trpo_combined_line_search_function_gives_the_same_step_and_replaces_bot
     assert traced == {"surrogate": 1, "kl": 1, "both": 1}  # gradient, Fisher, one line-search body
     separate, info_separate = jit_bandit_step(params, obs, act, adv, config)
     assert bool(info.accepted) and float(info.step_fraction) == float(info_separate.step_fraction)
-    for a, b in zip(jax.tree.leaves(combined), jax.tree.leaves(separate)):
+    for a, b in zip(jax.tree.leaves(combined), jax.tree.leaves(separate), strict=True):
         np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-5, atol=1e-7)
     np.testing.assert_allclose(float(info.kl), float(info_separate.kl), rtol=1e-4)
 
