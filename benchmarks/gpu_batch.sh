@@ -55,6 +55,11 @@ F1) # F's LSTM-against-MLP pair at both Fisher settings, one process (~330 s)
 F0) # F's LSTM-against-MLP pair alone, at a tenth (when device time is short; ~220 s)
     run 300 $TT --tasks ant --methods rl rl+lstm --num-envs 16384 --fisher-fraction 0.1 --out "$OUT/train_ant_fisher01.json"
     ;;
+G)  # issue 3 after the line search's single replay (commit 3021191): the LSTM policy against the MLP at
+    # 16K envs with the Fisher on a tenth, ant and hopper, and the LSTM's scan unrolled by 4 (~330 s)
+    run 450 $TT --tasks ant hopper --methods rl rl+lstm --num-envs 16384 --fisher-fraction 0.1 --lstm-unroll 1 4 \
+        --out "$OUT/train_16k_fisher01.json"
+    ;;
 H)  # issue 6: our side of the Hopper comparison with imitation, on the H100 (demos carried in
     # experiments/demos/hopper.npz). Capped at 150 training seconds per method; time to 90% or never.
     run 540 python3 benchmarks/vs_imitation.py --task hopper --demos experiments/demos/hopper.npz --sides ours \

@@ -36,6 +36,11 @@ from simile_jax import envs, expert, methods, networks, normalizer, train  # noq
 RL_METHODS = {"rl": dict(method="rl"), "rl+lstm": dict(method="rl", policy="lstm")}
 
 
+def uses_lstm(method: str) -> bool:
+    switches = RL_METHODS.get(method) or methods.method_switches(method)
+    return "lstm" in (switches.get("policy"), switches.get("classifier"))
+
+
 def random_demos(env, num_trajectories: int = 10):
     policy = networks.make_policy("mlp", env.observation_size, env.action_size, env.discrete, 16)
     params = policy.init(jax.random.key(0))
@@ -120,6 +125,8 @@ def main():
                 demos = random_demos(env)
             for num_envs, method, unroll, fisher in itertools.product(args.num_envs, args.methods, args.lstm_unroll,
                                                                       args.fisher_fraction):
+                if unroll != args.lstm_unroll[0] and not uses_lstm(method):
+                    continue  # the unroll changes nothing without an LSTM: one row is enough
                 r = bench(env, demos, method, num_envs, args.rollout_length, args.iterations, args.repeats,
                           args.hidden_size, args.devices, unroll, fisher_fraction=fisher)
                 r["cpu_batch_chunk"] = env.cpu_batch_chunk
