@@ -31,6 +31,7 @@ from pathlib import Path
 
 EXIT_USAGE = 2
 EXIT_FAILED = 1
+EXIT_UNFINISHED = 75  # reproduce --max-seconds: the budget ran out; the same command goes on (EX_TEMPFAIL)
 
 
 class UsageError(Exception):
@@ -176,6 +177,9 @@ def _build_parser() -> argparse.ArgumentParser:
     p.add_argument("--grid", default=None, help="grid file (default experiments/table1.toml)")
     p.add_argument("--demos-dir", default=None, help="folder of TASK.npz demonstrations (default: the shipped ones)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--max-seconds", type=_positive_float, default=None,
+                   help="stop when this many seconds have passed (a run stops after its current evaluation block, "
+                        f"checkpointed) and exit with status {EXIT_UNFINISHED}; the same command goes on from there")
 
     p = sub.add_parser("report", help="markdown report with figures of a `reproduce` results folder")
     p.add_argument("results", help="results folder of `simile-jax reproduce`")
@@ -453,7 +457,8 @@ def cmd_reproduce(args) -> None:
     grid = reproduce.load_grid(Path(args.grid) if args.grid else reproduce.DEFAULT_GRID, args.section)
     grid = reproduce.select(grid, args.tasks, args.methods, args.seeds)
     print(f"reproduce [{args.section}] into {args.out}: {', '.join(grid.tasks)} x {', '.join(grid.methods)}")
-    runs = reproduce.reproduce(grid, Path(args.out), Path(args.demos_dir) if args.demos_dir else None, args.seed)
+    runs = reproduce.reproduce(grid, Path(args.out), Path(args.demos_dir) if args.demos_dir else None, args.seed,
+                               max_seconds=args.max_seconds)
     print(f"{len(runs)} runs finished in {args.out} (index.json, results.csv); "
           f"`simile-jax report {args.out}` writes the report")
 
@@ -473,7 +478,7 @@ def main(argv=None) -> int:
         return EXIT_USAGE
     handlers = {"compare": cmd_compare, "expert": cmd_expert, "eval": cmd_eval, "demos": cmd_demos,
                 "train": cmd_train, "reproduce": cmd_reproduce, "report": cmd_report}
-    from simile_jax import checkpoint, data, policy_io, runner
+    from simile_jax import checkpoint, data, policy_io, reproduce, runner
 
     try:
         handlers[args.command](args)
@@ -484,6 +489,9 @@ def main(argv=None) -> int:
     except runner.NonFiniteError as err:
         print(f"simile-jax {args.command}: error: {err}", file=sys.stderr)
         return EXIT_FAILED
+    except reproduce.OutOfTime as stop:
+        print(f"simile-jax {args.command}: stopped: {stop}; run the same command again to go on")
+        return EXIT_UNFINISHED
     return 0
 
 

@@ -131,8 +131,21 @@ def _write_index(root: Path, runs: list[dict]) -> None:
                              "wall_seconds": s["wall_seconds"], "path": r["path"]})
 
 
-def reproduce(grid: Grid, root: Path, demos_dir: Path | None = None, seed: int = 0, log=print) -> list[dict]:
-    """Runs every (task, method) of `grid` not yet finished in `root`; returns the index's runs."""
+class OutOfTime(Exception):
+    """`reproduce` stopped on its time budget; the same call again goes on where it stopped."""
+
+
+def reproduce(grid: Grid, root: Path, demos_dir: Path | None = None, seed: int = 0, log=print,
+              max_seconds: float | None = None) -> list[dict]:
+    """Runs every (task, method) of `grid` not yet finished in `root`; returns the index's runs.
+
+    `max_seconds`: a budget for this call. A GAIL or IRL run still going when it is spent stops after
+    its current evaluation block (checkpointed, not in the index); no run starts once it is spent;
+    BC runs, one program each, are not cut. Raises `OutOfTime` naming where it stopped.
+    """
+    if max_seconds is not None and not max_seconds > 0:
+        raise ValueError(f"max_seconds must be > 0, got {max_seconds}")
+    deadline = None if max_seconds is None else time.time() + max_seconds
     root = Path(root)
     runs = _open_results(root)
     done = {(r["task"], r["method"]) for r in runs}
@@ -144,6 +157,8 @@ def reproduce(grid: Grid, root: Path, demos_dir: Path | None = None, seed: int =
         env = envs.make(task)
         demos = data.load_demos(demos_files[task], task=env)
         for method in todo:
+            if deadline is not None and time.time() >= deadline:
+                raise OutOfTime(f"the budget of {max_seconds:g} s was spent before {task} / {method} started")
             out = root / task / method
             out.mkdir(parents=True, exist_ok=True)
             seeds = grid.seeds[task]
@@ -160,7 +175,11 @@ def reproduce(grid: Grid, root: Path, demos_dir: Path | None = None, seed: int =
                                                  num_iterations=grid.iterations.get(task),
                                                  num_envs=grid.num_envs.get(task),
                                                  eval_every=grid.eval_every.get(task),
-                                                 shifts=grid.shifts.get(task, ()))
+                                                 shifts=grid.shifts.get(task, ()),
+                                                 max_seconds=None if deadline is None else deadline - time.time())
+                if not summary.get("finished", True):
+                    raise OutOfTime(f"the budget of {max_seconds:g} s ran out in {task} / {method} at iteration "
+                                    f"{summary['iterations_done']}/{summary['iterations_planned']} (checkpointed)")
             runs.append({"task": task, "method": method, "seeds": seeds, "path": f"{task}/{method}",
                          "demos": str(demos_files[task]), "finished": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
                          "elapsed_seconds": time.time() - t0, "summary": summary})

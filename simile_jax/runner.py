@@ -372,16 +372,23 @@ def evaluate_shifted(task: str, config: train.TrainConfig, state, shifts, episod
 
 def train_imitation(task: str, method: str, env, demos, seeds: int, out: Path | None, seed: int = 0,
                     log=print, checkpoint_dir=None, checkpoint_every: int = 1, resume: bool = False,
-                    devices=None, shifts=(), **overrides) -> dict:
+                    devices=None, shifts=(), max_seconds: float | None = None, **overrides) -> dict:
     """Runs one method (GAIL or IRL family) on `task` from `demos`; returns the summary dict.
-    `checkpoint_dir`, `checkpoint_every`, `resume`, `devices`: see `run_training`. `shifts`: override
-    dicts of shifted dynamics on which the final policies are also evaluated (`evaluate_shifted`)."""
+    `checkpoint_dir`, `checkpoint_every`, `resume`, `devices`, `max_seconds`: see `run_training`.
+    `shifts`: override dicts of shifted dynamics on which the final policies are also evaluated
+    (`evaluate_shifted`). A run that `max_seconds` stopped early writes nothing to `out` (its last
+    checkpoint holds it) and returns `{"finished": False, "iterations_done", "iterations_planned"}`."""
     train_demos, _ = data.train_test_split(demos)
     config = config_for(task, method, env, demos, **overrides)
     t0 = time.time()
     state, metrics = run_training(config, env, train_demos, seeds, seed, log, checkpoint_dir=checkpoint_dir,
-                                  checkpoint_every=checkpoint_every, resume=resume, devices=devices)
+                                  checkpoint_every=checkpoint_every, resume=resume, devices=devices,
+                                  max_seconds=max_seconds)
     elapsed = time.time() - t0
+    iterations_done = int(np.asarray(metrics["eval"]["eval/iteration"])[0, -1])
+    if iterations_done < config.num_iterations:
+        return {"task": task, "method": method, "finished": False, "iterations_done": iterations_done,
+                "iterations_planned": config.num_iterations}
     final = np.asarray(metrics["eval"]["eval/return_mean"])[:, -1]
     summary = {"task": task, "method": method, "seeds": seeds, "final_return": _stats(final),
                "final_return_episode_std": np.asarray(metrics["eval"]["eval/return_std"])[:, -1].tolist(),

@@ -106,6 +106,28 @@ def test_interrupted_run_resumes_from_its_checkpoint(tmp_path):
     assert resumed["final_return"]["values"] == whole["final_return"]["values"]
 
 
+def test_time_budget_stops_after_a_block_and_the_same_command_goes_on(tmp_path, capsys):
+    """`reproduce --max-seconds`: the first block (compile included, several seconds) passes a 2 s
+    budget, so the run stops at iteration 5 of 10 with status 75, checkpointed and not in the index;
+    the same command without the budget resumes it; a spent budget starts no run."""
+    path = tmp_path / "grid.toml"
+    path.write_text(GRID.replace("shifted = { cartpole = [{ masspole = 0.5 }] }\n", ""))
+    root = tmp_path / "results"
+    argv = ["reproduce", "--grid", str(path), "--section", "tiny", "--out", str(root)]
+    assert cli.main(argv + ["--max-seconds", "2"]) == cli.EXIT_UNFINISHED
+    out = capsys.readouterr().out
+    assert "ran out in cartpole / gail at iteration 5/10" in out and "run the same command again" in out
+    assert json.loads((root / "index.json").read_text())["runs"] == []
+    assert sorted(p.name for p in (root / "cartpole" / "gail" / "checkpoints").iterdir()) == ["5"]
+    assert not (root / "cartpole" / "gail" / "evaluation.json").exists()
+    assert cli.main(argv) == 0
+    assert "resuming from iteration 5/10" in capsys.readouterr().out
+    assert [r["method"] for r in json.loads((root / "index.json").read_text())["runs"]] == ["gail"]
+    with pytest.raises(reproduce.OutOfTime, match="spent before cartpole / gail started"):
+        reproduce.reproduce(reproduce.load_grid(path, "tiny"), tmp_path / "other", log=lambda _: None,
+                            max_seconds=1e-9)
+
+
 def test_confidence_interval_by_hand():
     # mean 3, sample std sqrt(2.5), t(0.975, 4 dof) = 2.776445: half-width 2.776445 * sqrt(2.5 / 5)
     mean, half = report_mod.confidence_interval([1, 2, 3, 4, 5])
