@@ -156,6 +156,9 @@ def _build_parser() -> argparse.ArgumentParser:
     p.add_argument("--eval-episodes", type=_positive_int, default=None, help="episodes per evaluation")
     p.add_argument("--fisher-fraction", type=_fraction, default=None,
                    help="share of the envs in TRPO's Fisher-vector products (1: all; the GAIL paper's code: 0.1)")
+    p.add_argument("--max-seconds", type=_positive_float, default=None,
+                   help=f"stop after the evaluation block that passes this many seconds, checkpointed, and exit with "
+                        f"status {EXIT_UNFINISHED}; --resume goes on (gail and irl)")
     p.add_argument("--overwrite", action="store_true")
     _checkpoint_options(p)
     _devices_option(p)
@@ -408,11 +411,16 @@ def cmd_train(args) -> None:
             raise UsageError("--resume: bc trains in one program and writes no checkpoints")
         if args.devices is not None:
             raise UsageError("--devices: bc trains on one device; the option is for gail and irl")
+        if args.max_seconds is not None:
+            raise UsageError("--max-seconds: bc trains in one program and cannot stop part-way")
         summary = runner.train_bc(args.env, env, demos, args.seeds, runner.prepare_output(out, args.overwrite),
                                   simile=method == "bc+simile", seed=args.seed)
     else:
         mesh = _check_devices(args, args.num_envs or methods.TASK_DEFAULTS[args.env].num_envs)
         directory = _checkpoint_dir(args, out, "a training run")
+        if args.max_seconds is not None and directory is None:
+            raise UsageError("--max-seconds with --checkpoint-every 0 would lose the run where it stops; "
+                             "keep checkpoints")
         if not args.resume:
             runner.prepare_output(out, args.overwrite)
         summary = runner.train_imitation(args.env, method, env, demos, args.seeds, out, seed=args.seed,
@@ -421,7 +429,12 @@ def cmd_train(args) -> None:
                                          num_envs=args.num_envs, rollout_length=args.rollout_length,
                                          classifier_window=args.classifier_window,
                                          hidden_size=args.hidden_size, eval_every=args.eval_every,
-                                         eval_episodes=args.eval_episodes, fisher_fraction=args.fisher_fraction)
+                                         eval_episodes=args.eval_episodes, fisher_fraction=args.fisher_fraction,
+                                         max_seconds=args.max_seconds)
+        if not summary.get("finished", True):
+            raise runner.OutOfTime(f"--max-seconds {args.max_seconds:g} passed at iteration "
+                                   f"{summary['iterations_done']}/{summary['iterations_planned']} (checkpointed in "
+                                   f"{directory}); the same command with --resume goes on")
     print(json.dumps({k: summary[k] for k in ("task", "method", "seeds", "final_return")}))
 
 
@@ -478,7 +491,7 @@ def main(argv=None) -> int:
         return EXIT_USAGE
     handlers = {"compare": cmd_compare, "expert": cmd_expert, "eval": cmd_eval, "demos": cmd_demos,
                 "train": cmd_train, "reproduce": cmd_reproduce, "report": cmd_report}
-    from simile_jax import checkpoint, data, policy_io, reproduce, runner
+    from simile_jax import checkpoint, data, policy_io, runner
 
     try:
         handlers[args.command](args)
@@ -489,8 +502,8 @@ def main(argv=None) -> int:
     except runner.NonFiniteError as err:
         print(f"simile-jax {args.command}: error: {err}", file=sys.stderr)
         return EXIT_FAILED
-    except reproduce.OutOfTime as stop:
-        print(f"simile-jax {args.command}: stopped: {stop}; run the same command again to go on")
+    except runner.OutOfTime as stop:
+        print(f"simile-jax {args.command}: stopped: {stop}")
         return EXIT_UNFINISHED
     return 0
 

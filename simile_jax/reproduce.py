@@ -131,8 +131,7 @@ def _write_index(root: Path, runs: list[dict]) -> None:
                              "wall_seconds": s["wall_seconds"], "path": r["path"]})
 
 
-class OutOfTime(Exception):
-    """`reproduce` stopped on its time budget; the same call again goes on where it stopped."""
+OutOfTime = runner.OutOfTime
 
 
 def reproduce(grid: Grid, root: Path, demos_dir: Path | None = None, seed: int = 0, log=print,
@@ -158,7 +157,8 @@ def reproduce(grid: Grid, root: Path, demos_dir: Path | None = None, seed: int =
         demos = data.load_demos(demos_files[task], task=env)
         for method in todo:
             if deadline is not None and time.time() >= deadline:
-                raise OutOfTime(f"the budget of {max_seconds:g} s was spent before {task} / {method} started")
+                raise OutOfTime(f"the budget of {max_seconds:g} s was spent before {task} / {method} started; "
+                                f"run the same command again to go on")
             out = root / task / method
             out.mkdir(parents=True, exist_ok=True)
             seeds = grid.seeds[task]
@@ -179,7 +179,8 @@ def reproduce(grid: Grid, root: Path, demos_dir: Path | None = None, seed: int =
                                                  max_seconds=None if deadline is None else deadline - time.time())
                 if not summary.get("finished", True):
                     raise OutOfTime(f"the budget of {max_seconds:g} s ran out in {task} / {method} at iteration "
-                                    f"{summary['iterations_done']}/{summary['iterations_planned']} (checkpointed)")
+                                    f"{summary['iterations_done']}/{summary['iterations_planned']} (checkpointed); "
+                                    f"run the same command again to go on")
             runs.append({"task": task, "method": method, "seeds": seeds, "path": f"{task}/{method}",
                          "demos": str(demos_files[task]), "finished": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
                          "elapsed_seconds": time.time() - t0, "summary": summary})

@@ -96,6 +96,10 @@ def config_dict(config) -> dict:
     return {k: (v if isinstance(v, (str, int, float, bool)) else float(v)) for k, v in vars(config).items()}
 
 
+class OutOfTime(Exception):
+    """A run stopped on its time budget (`max_seconds`), checkpointed; resuming goes on from there."""
+
+
 class NonFiniteError(RuntimeError):
     """The training state turned NaN or infinite; the run stopped before saving it."""
 

@@ -477,3 +477,22 @@ def test_a_fresh_run_does_not_write_over_checkpoints(capsys, reference, tmp_path
     run_error(capsys, [*TINY, "--out", out], "--overwrite")  # a folder holding results
     run_error(capsys, [*TINY, "--out", out, "--overwrite"], "holds checkpoints of an earlier run", "--resume")
     assert {p: p.read_bytes() for p in out.rglob("*") if p.is_file()} == before
+
+
+def test_max_seconds_stops_checkpointed_and_resume_ends_like_an_uninterrupted_run(capsys, reference, tmp_path):
+    """`train --max-seconds 2`: the first block (compile included) passes 2 s, so the run stops at
+    iteration 1 of 6 with status 75, checkpointed, without results; `--resume` ends it with the
+    uninterrupted run's final returns. With bc, or without checkpoints, the option is refused."""
+    out = tmp_path / "run"
+    assert cli.main([*TINY, "--out", str(out), "--max-seconds", "2"]) == cli.EXIT_UNFINISHED
+    text = capsys.readouterr().out
+    assert f"passed at iteration 1/{ITERATIONS}" in text and "--resume goes on" in text
+    assert checkpoint.steps_in(out / "checkpoints") == [1] and not (out / "evaluation.json").exists()
+    assert cli.main([*TINY, "--out", str(out), "--resume"]) == 0
+    capsys.readouterr()
+    final = json.loads((out / "evaluation.json").read_text())["final_return"]["values"]
+    assert final == json.loads((reference / "evaluation.json").read_text())["final_return"]["values"]
+    bc = [a if a != "gail" else "bc" for a in TINY]
+    run_error(capsys, [*bc, "--out", tmp_path / "bc", "--max-seconds", "5"], "--max-seconds", "bc")
+    run_error(capsys, [*TINY, "--out", tmp_path / "none", "--max-seconds", "5", "--checkpoint-every", "0"],
+              "--max-seconds", "--checkpoint-every 0")
