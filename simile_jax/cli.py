@@ -31,7 +31,7 @@ from pathlib import Path
 
 EXIT_USAGE = 2
 EXIT_FAILED = 1
-EXIT_UNFINISHED = 75  # reproduce --max-seconds: the budget ran out; the same command goes on (EX_TEMPFAIL)
+EXIT_UNFINISHED = 75  # train / reproduce --max-seconds: the budget ran out; the run can go on (EX_TEMPFAIL)
 
 
 class UsageError(Exception):
