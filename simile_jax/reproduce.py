@@ -36,6 +36,7 @@ class Grid:
     iterations: dict[str, int] = dataclasses.field(default_factory=dict)
     num_envs: dict[str, int] = dataclasses.field(default_factory=dict)
     eval_every: dict[str, int] = dataclasses.field(default_factory=dict)  # iterations between true-reward evaluations
+    classifier_window: dict[str, int] = dataclasses.field(default_factory=dict)  # TrainConfig.classifier_window
     shifts: dict[str, list[dict]] = dataclasses.field(default_factory=dict)  # task -> overrides of shifted evaluations
 
 
@@ -65,7 +66,8 @@ def load_grid(path: Path = DEFAULT_GRID, section: str = "full") -> Grid:
         for o in overrides:
             envs.make(t, **o)  # ValueError naming the valid overrides, before anything runs
     return Grid(tasks, names, per_task, dict(spec.get("iterations", {})), dict(spec.get("num_envs", {})),
-                dict(spec.get("eval_every", {})), {t: o for t, o in shifts.items() if o})
+                dict(spec.get("eval_every", {})), dict(spec.get("classifier_window", {})),
+                {t: o for t, o in shifts.items() if o})
 
 
 def check(tasks, names) -> None:
@@ -175,6 +177,7 @@ def reproduce(grid: Grid, root: Path, demos_dir: Path | None = None, seed: int =
                                                  num_iterations=grid.iterations.get(task),
                                                  num_envs=grid.num_envs.get(task),
                                                  eval_every=grid.eval_every.get(task),
+                                                 classifier_window=grid.classifier_window.get(task),
                                                  shifts=grid.shifts.get(task, ()),
                                                  max_seconds=None if deadline is None else deadline - time.time())
                 if not summary.get("finished", True):

@@ -51,6 +51,7 @@ seeds = 2
 iterations = { cartpole = 10 }
 num_envs = { cartpole = 8 }
 eval_every = { cartpole = 5 }
+classifier_window = { cartpole = 25 }
 shifted = { cartpole = [{ masspole = 0.5 }] }
 """
 
@@ -65,7 +66,7 @@ def test_reproduce_resumes_and_reports(tmp_path):
     assert [(r["task"], r["method"], r["seeds"]) for r in runs] == [("cartpole", "gail", 2)]
     index = json.loads((root / "index.json").read_text())["runs"][0]
     assert index["summary"]["config"]["num_envs"] == 8 and index["summary"]["config"]["num_iterations"] == 10
-    assert index["summary"]["config"]["eval_every"] == 5
+    assert index["summary"]["config"]["eval_every"] == 5 and index["summary"]["config"]["classifier_window"] == 25
     assert {"jax", "commit"} <= set(index["summary"]["environment"])
     assert (root / "cartpole" / "gail" / "eval_curve.csv").exists()
     assert (root / "results.csv").read_text().splitlines()[1].startswith("cartpole,gail,2,")
