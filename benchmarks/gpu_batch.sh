@@ -60,6 +60,10 @@ G)  # issue 3 after the line search's single replay (commit 3021191): the LSTM p
     run 450 $TT --tasks ant hopper --methods rl rl+lstm --num-envs 16384 --fisher-fraction 0.1 --lstm-unroll 1 4 \
         --out "$OUT/train_16k_fisher01.json"
     ;;
+G0) # G without the unrolled rows (when device time is short; ~300 s)
+    run 360 $TT --tasks ant hopper --methods rl rl+lstm --num-envs 16384 --fisher-fraction 0.1 \
+        --out "$OUT/train_16k_fisher01.json"
+    ;;
 H)  # issue 6: our side of the Hopper comparison with imitation, on the H100 (demos carried in
     # experiments/demos/hopper.npz). Capped at 150 training seconds per method; time to 90% or never.
     run 540 python3 benchmarks/vs_imitation.py --task hopper --demos experiments/demos/hopper.npz --sides ours \
