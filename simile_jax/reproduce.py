@@ -8,14 +8,18 @@ Each (task, method) is one program with its seeds vmapped; its results go to
 `RESULTS/results.csv` has one row per run. Running the same command again skips the runs already
 finished, and a GAIL or IRL run that was interrupted resumes from its last checkpoint
 (`RESULTS/TASK/METHOD/checkpoints/`, one per evaluation block, the last two kept), so an interrupted
-grid resumes where it stopped; nothing in the folder is deleted.
+grid resumes where it stopped; nothing in the folder is deleted. Several processes may share one
+results folder if each runs other (task, method) pairs (`--tasks`, `--methods`): the index is
+read again and written under a lock each time a run finishes.
 """
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import dataclasses
 import json
+import os
 import time
 import tomllib
 from pathlib import Path
@@ -97,17 +101,45 @@ def _demos_file(task: str, demos_dir: Path | None) -> Path:
     return assets.demos_path(task)
 
 
+@contextlib.contextmanager
+def _locked(root: Path):
+    """An exclusive lock on the folder `root` (flock), so that several `reproduce` processes, each with
+    its own tasks or methods, can share one results folder; no lock where flock does not exist."""
+    try:
+        import fcntl
+    except ImportError:  # pragma: no cover - not POSIX
+        yield
+        return
+    fd = os.open(root, os.O_RDONLY)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX)
+        yield
+    finally:
+        os.close(fd)
+
+
 def _open_results(root: Path) -> list[dict]:
     """The index of a results folder made by `reproduce`; a new folder starts an empty one."""
     index = root / "index.json"
-    if index.exists():
-        return json.loads(index.read_text())["runs"]
-    if root.exists() and any(root.iterdir()):
-        raise FileExistsError(f"{root} is not empty and holds no index.json of a reproduce run; "
-                              f"choose another results folder")
     root.mkdir(parents=True, exist_ok=True)
-    _write_index(root, [])  # so that a folder whose first run is interrupted can be resumed
+    with _locked(root):
+        if index.exists():
+            return json.loads(index.read_text())["runs"]
+        if any(root.iterdir()):
+            raise FileExistsError(f"{root} is not empty and holds no index.json of a reproduce run; "
+                                  f"choose another results folder")
+        _write_index(root, [])  # so that a folder whose first run is interrupted can be resumed
     return []
+
+
+def _record_run(root: Path, entry: dict) -> list[dict]:
+    """Adds a finished run to the index on disk (read again under the lock, so runs that other
+    processes finished meanwhile are kept) and returns the index's runs."""
+    with _locked(root):
+        runs = json.loads((root / "index.json").read_text())["runs"]
+        runs = [r for r in runs if (r["task"], r["method"]) != (entry["task"], entry["method"])] + [entry]
+        _write_index(root, runs)
+    return runs
 
 
 def _write_index(root: Path, runs: list[dict]) -> None:
@@ -184,8 +216,8 @@ def reproduce(grid: Grid, root: Path, demos_dir: Path | None = None, seed: int =
                     raise OutOfTime(f"the budget of {max_seconds:g} s ran out in {task} / {method} at iteration "
                                     f"{summary['iterations_done']}/{summary['iterations_planned']} (checkpointed); "
                                     f"run the same command again to go on")
-            runs.append({"task": task, "method": method, "seeds": seeds, "path": f"{task}/{method}",
-                         "demos": str(demos_files[task]), "finished": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
-                         "elapsed_seconds": time.time() - t0, "summary": summary})
-            _write_index(root, runs)
+            runs = _record_run(root, {"task": task, "method": method, "seeds": seeds, "path": f"{task}/{method}",
+                                      "demos": str(demos_files[task]),
+                                      "finished": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+                                      "elapsed_seconds": time.time() - t0, "summary": summary})
     return runs

@@ -107,6 +107,28 @@ def test_interrupted_run_resumes_from_its_checkpoint(tmp_path):
     assert resumed["final_return"]["values"] == whole["final_return"]["values"]
 
 
+def test_a_run_finished_by_another_process_meanwhile_stays_in_the_index(tmp_path):
+    """Two `reproduce` processes on one folder, other methods each: the index written when this one's
+    run ends keeps the entry the other wrote after this one had read the index."""
+    path = tmp_path / "grid.toml"
+    path.write_text(GRID.replace("shifted = { cartpole = [{ masspole = 0.5 }] }\n", ""))
+    root = tmp_path / "results"
+    other = {"task": "cartpole", "method": "irl", "seeds": 2, "path": "cartpole/irl",
+             "summary": {"final_return": {"mean": 1.0, "std": 0.0}, "wall_seconds": 1.0}}
+    lines = []
+
+    def log(line):  # the first line comes after this process read the (empty) index
+        if not lines:
+            reproduce._record_run(root, other)
+        lines.append(line)
+
+    runs = reproduce.reproduce(reproduce.load_grid(path, "tiny"), root, log=log)
+    assert [(r["task"], r["method"]) for r in runs] == [("cartpole", "irl"), ("cartpole", "gail")]
+    on_disk = json.loads((root / "index.json").read_text())["runs"]
+    assert [r["method"] for r in on_disk] == ["irl", "gail"]
+    assert [row.split(",")[1] for row in (root / "results.csv").read_text().splitlines()[1:]] == ["irl", "gail"]
+
+
 def test_time_budget_stops_after_a_block_and_the_same_command_goes_on(tmp_path, capsys):
     """`reproduce --max-seconds`: the first block (compile included, several seconds) passes a 2 s
     budget, so the run stops at iteration 5 of 10 with status 75, checkpointed and not in the index;
