@@ -349,15 +349,18 @@ def make_trainer(config: TrainConfig, env, demos=None, mesh: jax.sharding.Mesh |
             ratio = jnp.exp(dist.log_prob(d, traj.action) - traj.log_prob)
             return jnp.mean(ratio * adv_n) + cfg.entropy_coef * jnp.mean(dist.entropy(d))
 
+        def mean_kl_of(d):
+            return jnp.mean(dist.kl(old_dist, d))
+
         def surrogate(params):
             return surrogate_of(dist_params_of(params))
 
         def mean_kl(params):
-            return jnp.mean(dist.kl(old_dist, dist_params_of(params)))
+            return mean_kl_of(dist_params_of(params))
 
         def surrogate_and_kl(params):  # one replay of the sequences per line-search candidate
             d = dist_params_of(params)
-            return surrogate_of(d), jnp.mean(dist.kl(old_dist, d))
+            return surrogate_of(d), mean_kl_of(d)
 
         carry_f, sequences_f = start_carry, (obs_n, traj.prev_action, traj.reset, old_dist)
         if fisher_envs < B:  # the Fisher of a random subset of whole env sequences
