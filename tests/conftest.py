@@ -1,2 +1,27 @@
+import os
+import shutil
+import tempfile
+
+
 def pytest_configure(config):
     config.addinivalue_line("markers", "mjx: MJX (Brax) environment tests; slow to compile on CPU")
+    # Many tests build the same small programs again (the checkpoint, reproduce and CLI tests run one
+    # tiny grid several times over, some in child processes). A compilation cache for this session,
+    # empty at its start and removed at its end, compiles each distinct XLA program once: on the
+    # 2-core CPU it took test_train, test_sharding, test_checkpoint and test_cli from 269 s to 222 s
+    # and test_reproduce's four runs from 131 s to 35 s (benchmarks/NOTES.md). Tracing is not
+    # cached, so the tests that count traces still count them.
+    import jax
+
+    config._xla_cache_dir = tempfile.mkdtemp(prefix="simile-jax-tests-xla-")
+    settings = {"jax_compilation_cache_dir": config._xla_cache_dir,
+                "jax_persistent_cache_min_compile_time_secs": 0}
+    for name, value in settings.items():
+        jax.config.update(name, value)
+        os.environ[name.upper()] = str(value)  # for the tests' child processes
+
+
+def pytest_unconfigure(config):
+    cache_dir = getattr(config, "_xla_cache_dir", None)
+    if cache_dir:
+        shutil.rmtree(cache_dir, ignore_errors=True)

@@ -480,11 +480,11 @@ def test_a_fresh_run_does_not_write_over_checkpoints(capsys, reference, tmp_path
 
 
 def test_max_seconds_stops_checkpointed_and_resume_ends_like_an_uninterrupted_run(capsys, reference, tmp_path):
-    """`train --max-seconds 2`: the first block (compile included) passes 2 s, so the run stops at
-    iteration 1 of 6 with status 75, checkpointed, without results; `--resume` ends it with the
+    """`train --max-seconds 1e-9`: the first block passes the budget, so the run stops at iteration
+    1 of 6 with status 75, checkpointed, without results; `--resume` ends it with the
     uninterrupted run's final returns. With bc, or without checkpoints, the option is refused."""
     out = tmp_path / "run"
-    assert cli.main([*TINY, "--out", str(out), "--max-seconds", "2"]) == cli.EXIT_UNFINISHED
+    assert cli.main([*TINY, "--out", str(out), "--max-seconds", "1e-9"]) == cli.EXIT_UNFINISHED
     text = capsys.readouterr().out
     assert f"passed at iteration 1/{ITERATIONS}" in text and "--resume goes on" in text
     assert checkpoint.steps_in(out / "checkpoints") == [1] and not (out / "evaluation.json").exists()

@@ -3,11 +3,12 @@
 import json
 import re
 import shutil
+import time
 
 import numpy as np
 import pytest
 
-from simile_jax import cli, policy_io, reproduce
+from simile_jax import cli, policy_io, reproduce, runner
 from simile_jax import report as report_mod
 
 
@@ -129,15 +130,31 @@ def test_a_run_finished_by_another_process_meanwhile_stays_in_the_index(tmp_path
     assert [row.split(",")[1] for row in (root / "results.csv").read_text().splitlines()[1:]] == ["irl", "gail"]
 
 
-def test_time_budget_stops_after_a_block_and_the_same_command_goes_on(tmp_path, capsys):
-    """`reproduce --max-seconds`: the first block (compile included, several seconds) passes a 2 s
-    budget, so the run stops at iteration 5 of 10 with status 75, checkpointed and not in the index;
-    the same command without the budget resumes it; a spent budget starts no run."""
+class _FastClock:
+    """`time` for the training loop, whose every reading is an hour after the last."""
+
+    def __init__(self):
+        self.now = 0.0
+
+    def time(self):
+        self.now += 3600.0
+        return self.now
+
+    def __getattr__(self, name):
+        return getattr(time, name)
+
+
+def test_time_budget_stops_after_a_block_and_the_same_command_goes_on(tmp_path, capsys, monkeypatch):
+    """`reproduce --max-seconds`: with the training loop's clock running fast, the first block passes
+    a 60 s budget, so the run stops at iteration 5 of 10 with status 75, checkpointed and not in the
+    index; the same command without the budget resumes it; a spent budget starts no run."""
     path = tmp_path / "grid.toml"
     path.write_text(GRID.replace("shifted = { cartpole = [{ masspole = 0.5 }] }\n", ""))
     root = tmp_path / "results"
     argv = ["reproduce", "--grid", str(path), "--section", "tiny", "--out", str(root)]
-    assert cli.main(argv + ["--max-seconds", "2"]) == cli.EXIT_UNFINISHED
+    with monkeypatch.context() as patch:
+        patch.setattr(runner, "time", _FastClock())
+        assert cli.main(argv + ["--max-seconds", "60"]) == cli.EXIT_UNFINISHED
     out = capsys.readouterr().out
     assert "ran out in cartpole / gail at iteration 5/10" in out and "run the same command again" in out
     assert json.loads((root / "index.json").read_text())["runs"] == []
