@@ -64,6 +64,11 @@ G0) # G without the unrolled rows (when device time is short; ~300 s)
     run 360 $TT --tasks ant hopper --methods rl rl+lstm --num-envs 16384 --fisher-fraction 0.1 \
         --out "$OUT/train_16k_fisher01.json"
     ;;
+K)  # issue 3: where the LSTM's extra time on ant goes: rl against rl+lstm at 16K envs, Fisher on a tenth,
+    # with 10 and 1 conjugate-gradient iterations (the Fisher products' share of it; ~260 s)
+    run 330 $TT --tasks ant --methods rl rl+lstm --num-envs 16384 --fisher-fraction 0.1 --cg-iters 10 1 \
+        --out "$OUT/train_ant_16k_cg.json"
+    ;;
 H)  # issue 6: our side of the Hopper comparison with imitation, on the H100 (demos carried in
     # experiments/demos/hopper.npz). Capped at 150 training seconds per method; time to 90% or never.
     run 540 python3 benchmarks/vs_imitation.py --task hopper --demos experiments/demos/hopper.npz --sides ours \

@@ -82,6 +82,7 @@ def bench(env, demos, method: str, num_envs: int, rollout_length: int, iteration
     per_iteration = seconds / iterations
     return {"task": env.name, "method": method, "num_envs": num_envs, "rollout_length": rollout_length,
             "hidden_size": hidden_size, "lstm_unroll": lstm_unroll, "fisher_fraction": config.fisher_fraction,
+            "cg_iters": config.cg_iters,
             "compile_seconds": compile_s,
             "seconds_per_iteration": per_iteration,
             "env_steps_per_second": num_envs * rollout_length / per_iteration,
@@ -101,6 +102,8 @@ def main():
                         help="TrainConfig.lstm_unroll; several values give a row each, in one process")
     parser.add_argument("--fisher-fraction", nargs="+", type=float, default=[1.0],
                         help="TrainConfig.fisher_fraction; several values give a row each, in one process")
+    parser.add_argument("--cg-iters", nargs="+", type=int, default=[train.TrainConfig.cg_iters],
+                        help="TRPO's conjugate-gradient iterations, one row per value (the Fisher products' share)")
     parser.add_argument("--iterations", type=int, default=3, help="iterations per timed sample")
     parser.add_argument("--append", action="store_true", help="keep the results already in --out (one row per "
                         "process gives each row its own peak memory)")
@@ -123,17 +126,17 @@ def main():
             env = envs.make(task, cpu_batch_chunk=chunk)
             if demos is None:
                 demos = random_demos(env)
-            for num_envs, method, unroll, fisher in itertools.product(args.num_envs, args.methods, args.lstm_unroll,
-                                                                      args.fisher_fraction):
+            for num_envs, method, unroll, fisher, cg_iters in itertools.product(
+                    args.num_envs, args.methods, args.lstm_unroll, args.fisher_fraction, args.cg_iters):
                 if unroll != args.lstm_unroll[0] and not uses_lstm(method):
                     continue  # the unroll changes nothing without an LSTM: one row is enough
                 r = bench(env, demos, method, num_envs, args.rollout_length, args.iterations, args.repeats,
-                          args.hidden_size, args.devices, unroll, fisher_fraction=fisher)
+                          args.hidden_size, args.devices, unroll, fisher_fraction=fisher, cg_iters=cg_iters)
                 r["cpu_batch_chunk"] = env.cpu_batch_chunk
                 r["command"] = command_line()  # rows of one file may come from several processes (--append)
                 results.append(r)
                 print(f"{task:12s} {method:14s} B={num_envs:6d} T={args.rollout_length} H={args.hidden_size} "
-                      f"unroll={unroll} fisher={fisher:g} chunk={env.cpu_batch_chunk}: "
+                      f"unroll={unroll} fisher={fisher:g} cg={cg_iters} chunk={env.cpu_batch_chunk}: "
                       f"{r['seconds_per_iteration'] * 1e3:9.1f} ms/iter  {r['env_steps_per_second']:12.0f} steps/s  "
                       f"compile {r['compile_seconds']:5.1f} s  peak {r['peak_memory_bytes']}", flush=True)
                 write_results(out, results)
