@@ -2,9 +2,19 @@ import os
 import shutil
 import tempfile
 
+# The suite compiles far more than it runs. XLA's cheapest CPU settings (cheaper, not different, code)
+# took the whole suite on the 2-core CPU from 12:29 to 10:54 (benchmarks/NOTES.md); a test that runs
+# a long program asks for XLA's default optimisation with `jax.jit(..., compiler_options=OPTIMISED)`.
+FAST_CPU_COMPILE = ("--xla_backend_optimization_level=0", "--xla_llvm_disable_expensive_passes=true")
+OPTIMISED = {"xla_backend_optimization_level": 2, "xla_llvm_disable_expensive_passes": False}
+
 
 def pytest_configure(config):
     config.addinivalue_line("markers", "mjx: MJX (Brax) environment tests; slow to compile on CPU")
+    # before JAX starts its CPU backend; child processes inherit it; flags a user set are kept
+    flags = os.environ.get("XLA_FLAGS", "")
+    extra = [flag for flag in FAST_CPU_COMPILE if flag.split("=")[0] not in flags]
+    os.environ["XLA_FLAGS"] = " ".join([flags, *extra]).strip()
     # Many tests build the same small programs again (the checkpoint, reproduce and CLI tests run one
     # tiny grid several times over, some in child processes). A compilation cache for this session,
     # empty at its start and removed at its end, compiles each distinct XLA program once: on the

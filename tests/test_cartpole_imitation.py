@@ -4,6 +4,7 @@ true return >= 190 of 200 and BC >= 150 (issue: "On cartpole on the CPU, in CI")
 import jax
 import numpy as np
 import pytest
+from conftest import OPTIMISED
 
 from simile_jax import assets, bc, data, envs, methods, train
 
@@ -19,9 +20,11 @@ def setup():
 def test_gail_reaches_expert(setup, method):
     env, demos, train_demos, _ = setup
     config = train.TrainConfig(**methods.method_switches(method), num_envs=100, rollout_length=50,
-                               num_iterations=30, eval_every=10, eval_episodes=16,
+                               num_iterations=15, eval_every=5, eval_episodes=16,
                                expert_score=float(demos.metadata["expert_score_mean"]))
-    _, metrics = jax.jit(train.make_train(config, env, train_demos))(jax.random.key(0))
+    # the longest run of the suite (seeds 0-2 all reach 200 by iteration 10-15 with either method)
+    train_fn = jax.jit(train.make_train(config, env, train_demos), compiler_options=OPTIMISED)
+    _, metrics = train_fn(jax.random.key(0))
     curve = np.asarray(metrics["eval"]["eval/return_mean"])
     assert curve.max() >= 190.0, f"{method} eval curve {curve}"
     assert curve[-1] >= 190.0, f"{method} eval curve {curve}"

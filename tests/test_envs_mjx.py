@@ -29,10 +29,9 @@ SIZES = {  # name: (observation_size, action_size) of Brax's tasks
 }
 
 
-def _finite(tree):
-    return all(
-        bool(jnp.all(jnp.isfinite(x))) for x in jax.tree.leaves(tree) if jnp.issubdtype(x.dtype, jnp.floating)
-    )
+def _finite(tree):  # in numpy: eager jnp ops would compile a kernel for each of MJX's many shapes
+    leaves = [np.asarray(x) for x in jax.tree.leaves(tree)]
+    return all(np.all(np.isfinite(x)) for x in leaves if np.issubdtype(x.dtype, np.floating))
 
 
 @pytest.mark.parametrize("name", envs.MJX_NAMES)
