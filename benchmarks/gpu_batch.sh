@@ -69,6 +69,11 @@ K)  # issue 3: where the LSTM's extra time on ant goes: rl against rl+lstm at 16
     run 330 $TT --tasks ant --methods rl rl+lstm --num-envs 16384 --fisher-fraction 0.1 --cg-iters 10 1 \
         --out "$OUT/train_ant_16k_cg.json"
     ;;
+P)  # issue 3: the LSTM's extra time on ant, stage by stage, from a GPU trace (profile_iteration.py turns
+    # XLA's command buffers off so that kernels keep their HLO names; ~280 s)
+    run 290 python3 benchmarks/profile_iteration.py --task ant --methods rl rl+lstm --num-envs 16384 \
+        --fisher-fractions 0.1 --iterations 1 --calls 2 --out "$OUT/profile_iteration_h100_ant_16k.json"
+    ;;
 H)  # issue 6: our side of the Hopper comparison with imitation, on the H100 (demos carried in
     # experiments/demos/hopper.npz). Capped at 150 training seconds per method; time to 90% or never.
     run 540 python3 benchmarks/vs_imitation.py --task hopper --demos experiments/demos/hopper.npz --sides ours \

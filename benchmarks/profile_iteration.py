@@ -11,8 +11,17 @@ the compiled program and that instruction to the `jax.named_scope` of its stage 
 `value_fit`; `other` for the rest). A stage's figure is the summed duration of its ops per
 iteration. On the CPU the thunk executor runs independent ops on several threads at once, so
 the stages can add up to more than the wall time per iteration, which is reported beside them
-(timed without the profiler). Written for the CPU's trace; on the GPU the ops would need to be
-matched by the trace's kernel-to-HLO names, which this script does not do.
+(timed without the profiler).
+
+On a GPU only the device's kernels are counted (the trace's `/device:GPU` processes), each matched
+to its HLO instruction by the `hlo_op` the profiler records with it. XLA's command buffers (CUDA
+graphs) hide that attribution, so on a GPU the script turns them off before JAX starts
+(`--xla_gpu_enable_command_buffer=`, recorded in the result as `xla_flags`): its wall time per
+iteration is of that setting. Kernels it cannot attribute are summed as `unattributed` with their
+most frequent names, so a trace in an unforeseen format shows as such instead of as zeros.
+
+    python3 benchmarks/profile_iteration.py --task ant --methods rl rl+lstm --num-envs 16384 \
+        --fisher-fractions 0.1 --out results/profile_iteration_h100_ant.json     # on the GPU
 """
 
 from __future__ import annotations
@@ -34,6 +43,14 @@ sys.path.insert(0, os.path.dirname(HERE))
 STAGES = ("trpo/gradient", "trpo/conjugate_gradient", "trpo/line_search", "rollout", "classifier", "advantages",
           "value_fit", "trpo")
 _CONTAINERS = ("while", "call", "conditional")  # ops that only run other ops: their time is their children's
+NO_COMMAND_BUFFERS = "--xla_gpu_enable_command_buffer="
+
+
+def _has_gpu() -> bool:
+    """Whether JAX would start on a GPU, asked without starting JAX (whose flags are not yet set)."""
+    if os.environ.get("JAX_PLATFORMS", "").strip().lower() in ("cpu", "tpu"):
+        return False
+    return bool(glob.glob("/dev/nvidia[0-9]*"))
 
 
 def stage_of(op_name: str) -> str:
@@ -55,26 +72,62 @@ def op_stages(hlo_text: str) -> dict[str, str]:
     return out
 
 
+def device_pids(trace_events) -> set:
+    """The trace's GPU processes (`/device:GPU:n`); empty on the CPU, whose ops run on host threads."""
+    return {e["pid"] for e in trace_events if e.get("ph") == "M" and e.get("name") == "process_name"
+            and "/device:GPU" in str(e.get("args", {}).get("name", ""))}
+
+
+def _hlo_name(event) -> str:
+    return str(event.get("args", {}).get("hlo_op") or event["name"])
+
+
 def stage_seconds(trace_events, stages: dict[str, str]) -> dict[str, float]:
-    """Summed duration (s) of the trace's executed ops per stage; container ops are left out."""
+    """Summed duration (s) of the trace's executed ops per stage; container ops are left out.
+
+    An event is matched to its HLO instruction by its `hlo_op` argument, else by its name. Where the
+    trace has GPU processes only their events (kernels) count, and the GPU's events that match no
+    instruction are summed under `unattributed`."""
+    gpu = device_pids(trace_events)
     out = collections.defaultdict(float)
     for e in trace_events:
-        if e.get("ph") != "X" or e["name"] not in stages or e["name"].startswith(_CONTAINERS):
+        if e.get("ph") != "X" or (gpu and e.get("pid") not in gpu):
             continue
-        out[stages[e["name"]]] += e.get("dur", 0.0) * 1e-6
+        name = _hlo_name(e)
+        if name.startswith(_CONTAINERS):
+            continue
+        if name in stages:
+            out[stages[name]] += e.get("dur", 0.0) * 1e-6
+        elif gpu:
+            out["unattributed"] += e.get("dur", 0.0) * 1e-6
     return dict(out)
+
+
+def unattributed_names(trace_events, stages: dict[str, str], top: int = 10) -> list:
+    """`[[name, count], ...]`: the most frequent GPU events that match no HLO instruction."""
+    gpu = device_pids(trace_events)
+    names = collections.Counter(e["name"] for e in trace_events if e.get("ph") == "X" and e.get("pid") in gpu
+                                and _hlo_name(e) not in stages)
+    return [list(kv) for kv in names.most_common(top)]
 
 
 def profile(method: str, fisher_fraction: float, args) -> dict:
     import jax
 
-    from simile_jax import assets, data, envs, methods, runner, train
+    from benchmarks.train_throughput import RL_METHODS
+    from simile_jax import assets, data, envs, runner, train
 
     env = envs.make(args.task)
-    demos, _ = data.train_test_split(data.load_demos(assets.demos_path(args.task), task=env))
-    config = runner.config_for(args.task, method, env, demos, num_envs=args.num_envs,
+    rl = RL_METHODS.get(method)  # TRPO on the true reward: "rl" (MLP policy) or "rl+lstm"
+    demos = None
+    if rl is None:
+        path = args.demos or assets.demos_path(args.task)
+        demos, _ = data.train_test_split(data.load_demos(path, task=env))
+    config = runner.config_for(args.task, "gail" if rl else method, env, demos, num_envs=args.num_envs,
                                rollout_length=args.rollout_length, fisher_fraction=fisher_fraction)
-    trainer = train.make_trainer(config, env, demos if methods.method_switches(method)["method"] != "rl" else None)
+    if rl:
+        config = config.replace(**rl)
+    trainer = train.make_trainer(config, env, demos)
     state = jax.jit(trainer.init)(jax.random.key(0))
     n = args.iterations
     compiled = jax.jit(lambda s: jax.lax.scan(lambda c, _: trainer.iteration(c), s, None, n)).lower(state).compile()
@@ -92,15 +145,19 @@ def profile(method: str, fisher_fraction: float, args) -> dict:
         (path,) = glob.glob(os.path.join(trace_dir, "**", "perfetto_trace.json.gz"), recursive=True)
         with gzip.open(path) as f:
             events = json.load(f)["traceEvents"]
-    per_stage = stage_seconds(events, op_stages(compiled.as_text()))
+    stages = op_stages(compiled.as_text())
+    per_stage = stage_seconds(events, stages)
     iterations = args.calls * n
     ms = {k: 1000 * v / iterations for k, v in sorted(per_stage.items(), key=lambda kv: -kv[1])}
     total = sum(ms.values())
-    return {"task": args.task, "method": method, "num_envs": config.num_envs,
-            "rollout_length": config.rollout_length, "fisher_fraction": config.fisher_fraction,
-            "iterations_profiled": iterations, "wall_ms_per_iteration": 1000 * wall,
-            "op_ms_per_iteration_by_stage": ms, "op_ms_per_iteration_total": total,
-            "share_by_stage": {k: v / total for k, v in ms.items()} if total else {}}
+    row = {"task": args.task, "method": method, "num_envs": config.num_envs,
+           "rollout_length": config.rollout_length, "fisher_fraction": config.fisher_fraction,
+           "iterations_profiled": iterations, "wall_ms_per_iteration": 1000 * wall,
+           "op_ms_per_iteration_by_stage": ms, "op_ms_per_iteration_total": total,
+           "share_by_stage": {k: v / total for k, v in ms.items()} if total else {}}
+    if device_pids(events):
+        row["unattributed_kernels"] = unattributed_names(events, stages)
+    return row
 
 
 def main(argv=None):
@@ -108,7 +165,9 @@ def main(argv=None):
 
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--task", default="cartpole")
-    parser.add_argument("--methods", nargs="+", default=["gail", "gail+simile"])
+    parser.add_argument("--demos", default=None, help="demonstrations (.npz) where the task ships none (MJX tasks)")
+    parser.add_argument("--methods", nargs="+", default=["gail", "gail+simile"],
+                        help="the paper's methods, or rl / rl+lstm (TRPO on the true reward)")
     parser.add_argument("--num-envs", type=int, default=None)
     parser.add_argument("--rollout-length", type=int, default=None)
     parser.add_argument("--fisher-fractions", nargs="+", type=float, default=[1.0],
@@ -117,6 +176,8 @@ def main(argv=None):
     parser.add_argument("--calls", type=int, default=5, help="profiled calls (after 2 warm-up calls)")
     parser.add_argument("--out", default=os.path.join(HERE, "results", "profile_iteration_cpu.json"))
     args = parser.parse_args(argv)
+    if _has_gpu():  # before JAX starts: kernels inside CUDA graphs lose their HLO attribution
+        os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {NO_COMMAND_BUFFERS}".strip()
     rows = []
     for fisher_fraction in args.fisher_fractions:
         for method in args.methods:
@@ -125,7 +186,7 @@ def main(argv=None):
             print(f"{method}, Fisher on {fisher_fraction:g} of envs: {row['wall_ms_per_iteration']:.1f} ms/iteration "
                   "wall; ops by stage (ms/iteration): "
                   + ", ".join(f"{k} {v:.1f}" for k, v in row["op_ms_per_iteration_by_stage"].items()), flush=True)
-            write_results(args.out, rows)
+            write_results(args.out, rows, xla_flags=os.environ.get("XLA_FLAGS", ""))
     print(f"wrote {args.out}")
 
 

@@ -38,3 +38,22 @@ def test_stage_seconds_skips_container_ops():
               {"ph": "X", "name": "fusion.2", "dur": 500.0}, {"ph": "i", "name": "dot.1"}]
     stages = {"dot.1": "trpo", "while.3": "trpo", "fusion.2": "rollout"}
     assert profile_iteration.stage_seconds(events, stages) == {"trpo": 0.002, "rollout": 0.0005}
+
+
+def test_on_a_gpu_only_kernels_count_matched_by_their_hlo_op():
+    events = [
+        {"ph": "M", "name": "process_name", "pid": 1, "args": {"name": "/host:CPU"}},
+        {"ph": "M", "name": "process_name", "pid": 7, "args": {"name": "/device:GPU:0"}},
+        {"ph": "X", "pid": 1, "name": "fusion.2", "dur": 9000.0},  # the host's launch: not counted
+        {"ph": "X", "pid": 7, "name": "loop_add_fusion", "dur": 500.0, "args": {"hlo_op": "fusion.2"}},
+        {"ph": "X", "pid": 7, "name": "gemm_kernel", "dur": 2000.0, "args": {"hlo_op": "dot.1"}},
+        {"ph": "X", "pid": 7, "name": "memcpy", "dur": 100.0},
+        {"ph": "X", "pid": 7, "name": "memcpy", "dur": 100.0},
+    ]
+    stages = {"dot.1": "trpo", "fusion.2": "rollout"}
+    assert profile_iteration.device_pids(events) == {7}
+    seconds = profile_iteration.stage_seconds(events, stages)
+    assert seconds.keys() == {"trpo", "rollout", "unattributed"}
+    assert (seconds["trpo"], seconds["rollout"]) == (0.002, 0.0005)
+    assert abs(seconds["unattributed"] - 0.0002) < 1e-12
+    assert profile_iteration.unattributed_names(events, stages) == [["memcpy", 2]]
