@@ -15,10 +15,11 @@ the stages can add up to more than the wall time per iteration, which is reporte
 
 On a GPU only the device's kernels are counted (the trace's `/device:GPU` processes), each matched
 to its HLO instruction by the `hlo_op` the profiler records with it. XLA's command buffers (CUDA
-graphs) hide that attribution, so on a GPU the script turns them off before JAX starts
-(`--xla_gpu_enable_command_buffer=`, recorded in the result as `xla_flags`): its wall time per
-iteration is of that setting. Kernels it cannot attribute are summed as `unattributed` with their
-most frequent names, so a trace in an unforeseen format shows as such instead of as zeros.
+graphs) hide that attribution, so the script turns them off before JAX starts
+(`--xla_gpu_enable_command_buffer=`, recorded in the result as `xla_flags`; the CPU ignores it):
+on a GPU its wall time per iteration is of that setting. Kernels it cannot attribute are summed
+as `unattributed` with their most frequent names, so a trace in an unforeseen format shows as
+such instead of as zeros.
 
     python3 benchmarks/profile_iteration.py --task ant --methods rl rl+lstm --num-envs 16384 \
         --fisher-fractions 0.1 --out results/profile_iteration_h100_ant.json     # on the GPU
@@ -43,14 +44,7 @@ sys.path.insert(0, os.path.dirname(HERE))
 STAGES = ("trpo/gradient", "trpo/conjugate_gradient", "trpo/line_search", "rollout", "classifier", "advantages",
           "value_fit", "trpo")
 _CONTAINERS = ("while", "call", "conditional")  # ops that only run other ops: their time is their children's
-NO_COMMAND_BUFFERS = "--xla_gpu_enable_command_buffer="
-
-
-def _has_gpu() -> bool:
-    """Whether JAX would start on a GPU, asked without starting JAX (whose flags are not yet set)."""
-    if os.environ.get("JAX_PLATFORMS", "").strip().lower() in ("cpu", "tpu"):
-        return False
-    return bool(glob.glob("/dev/nvidia[0-9]*"))
+NO_COMMAND_BUFFERS = "--xla_gpu_enable_command_buffer="  # a GPU flag; the CPU backend accepts and ignores it
 
 
 def stage_of(op_name: str) -> str:
@@ -176,8 +170,8 @@ def main(argv=None):
     parser.add_argument("--calls", type=int, default=5, help="profiled calls (after 2 warm-up calls)")
     parser.add_argument("--out", default=os.path.join(HERE, "results", "profile_iteration_cpu.json"))
     args = parser.parse_args(argv)
-    if _has_gpu():  # before JAX starts: kernels inside CUDA graphs lose their HLO attribution
-        os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {NO_COMMAND_BUFFERS}".strip()
+    # before JAX starts: on a GPU, kernels inside CUDA graphs lose their HLO attribution
+    os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {NO_COMMAND_BUFFERS}".strip()
     rows = []
     for fisher_fraction in args.fisher_fractions:
         for method in args.methods:
