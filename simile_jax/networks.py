@@ -18,6 +18,7 @@ where an episode starts; the MLP policy sees `s_t` alone.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from typing import Any, NamedTuple
 
@@ -82,6 +83,70 @@ def mlp_torso(input_size: int, hidden: tuple[int, ...] = (100, 100)) -> Torso:
     return Torso(init, initial_carry, step, sequence, hidden[-1], False)
 
 
+def _lstm_gates(gates: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array]:
+    """Pre-activations `[..., 4H]` -> the input, forget, candidate and output gates, each `[..., H]`."""
+    gi, gf, gg, go = jnp.split(gates, 4, axis=-1)
+    return jax.nn.sigmoid(gi), jax.nn.sigmoid(gf), jnp.tanh(gg), jax.nn.sigmoid(go)
+
+
+def _lstm_cell(w_h, carry: LSTMCarry, x_proj_t, reset_t):
+    """One LSTM step: `x_proj_t [B, 4H]` (input projection with bias), `reset_t [B]` -> (carry, h_t)."""
+    keep = (1.0 - reset_t.astype(x_proj_t.dtype))[:, None]
+    cell, hidden = carry.cell * keep, carry.hidden * keep
+    i, f, g, o = _lstm_gates(x_proj_t + hidden @ w_h)
+    cell = f * cell + i * g
+    hidden = o * jnp.tanh(cell)
+    return LSTMCarry(cell, hidden), hidden
+
+
+@functools.partial(jax.custom_jvp, nondiff_argnums=(4,))
+def lstm_sequence(w_h, carry: LSTMCarry, x_proj, reset, unroll: int = 1):
+    """The LSTM recurrence over T steps: `w_h [H, 4H]`, `carry` of `[B, H]`, `x_proj [T, B, 4H]` (the
+    inputs' projection with bias), `reset [T, B]` -> `(final carry, hidden states [T, B, H])`.
+
+    Differentiated by a hand-written JVP rule (numerically the same as autodiff of the scan, to
+    rounding) that keeps one matrix product per step in its loops. Autodiff of the plain scan puts two
+    in each: the tangent loop computes `h_{t-1} @ dW_h` at every step, and its transpose (every
+    gradient and every Gauss-Newton Fisher product of TRPO) accumulates `h_{t-1}^T dgates_t` into
+    `dW_h` at every step. Here the `dW_h` term is one product over all T steps outside the loop, and
+    so is its transpose; only the truly recurrent `dh_{t-1} @ W_h` stays inside.
+    """
+    return jax.lax.scan(lambda c, xs: _lstm_cell(w_h, c, *xs), carry, (x_proj, reset), unroll=unroll)
+
+
+@lstm_sequence.defjvp
+def _lstm_sequence_jvp(unroll, primals, tangents):
+    w_h, carry, x_proj, reset = primals
+    dw_h, dcarry, dx_proj, _ = tangents  # reset is data: its tangent (float0) is ignored
+    keep = (1.0 - reset.astype(x_proj.dtype))[..., None]  # [T, B, 1]
+
+    def forward(c, xs):  # the primal step, keeping what the tangent step needs
+        x_proj_t, keep_t = xs
+        cell_prev, hidden_prev = c.cell * keep_t, c.hidden * keep_t
+        i, f, g, o = _lstm_gates(x_proj_t + hidden_prev @ w_h)
+        cell = f * cell_prev + i * g
+        tanh_cell = jnp.tanh(cell)
+        hidden = o * tanh_cell
+        return LSTMCarry(cell, hidden), (hidden, (i, f, g, o, cell_prev, hidden_prev, tanh_cell))
+
+    carry_out, (hidden, saved) = jax.lax.scan(forward, carry, (x_proj, keep), unroll=unroll)
+    i, f, g, o, cell_prev, hidden_prev, tanh_cell = saved
+    # every step's tangent input that does not depend on the tangent carry, in one product
+    d_inputs = dx_proj + jnp.einsum("tbh,hk->tbk", hidden_prev, dw_h)
+
+    def tangent(dc, xs):  # linear in (dc, d_inputs_t)
+        d_inputs_t, keep_t, i, f, g, o, cell_prev, tanh_cell = xs
+        dcell_prev, dhidden_prev = dc.cell * keep_t, dc.hidden * keep_t
+        dgi, dgf, dgg, dgo = jnp.split(d_inputs_t + dhidden_prev @ w_h, 4, axis=-1)
+        dcell = (f * (1 - f) * dgf) * cell_prev + f * dcell_prev + (i * (1 - i) * dgi) * g + i * (1 - g * g) * dgg
+        dhidden = (o * (1 - o) * dgo) * tanh_cell + o * (1 - tanh_cell * tanh_cell) * dcell
+        return LSTMCarry(dcell, dhidden), dhidden
+
+    dcarry_out, dhidden = jax.lax.scan(tangent, dcarry, (d_inputs, keep, i, f, g, o, cell_prev, tanh_cell),
+                                       unroll=unroll)
+    return (carry_out, hidden), (dcarry_out, dhidden)
+
+
 def lstm_torso(input_size: int, hidden_size: int = 100, unroll: int = 1) -> Torso:
     """Vanilla LSTM torso with `hidden_size` units; features are the hidden state `h_t`.
 
@@ -102,26 +167,12 @@ def lstm_torso(input_size: int, hidden_size: int = 100, unroll: int = 1) -> Tors
         zeros = jnp.zeros((batch_size, h), jnp.float32)
         return LSTMCarry(zeros, zeros)
 
-    def _cell(params, carry, x_proj, reset):
-        keep = (1.0 - reset.astype(x_proj.dtype))[:, None]
-        cell, hidden = carry.cell * keep, carry.hidden * keep
-        gates = x_proj + hidden @ params["w_h"]
-        i, f, g, o = jnp.split(gates, 4, axis=-1)
-        cell = jax.nn.sigmoid(f) * cell + jax.nn.sigmoid(i) * jnp.tanh(g)
-        hidden = jax.nn.sigmoid(o) * jnp.tanh(cell)
-        return LSTMCarry(cell, hidden), hidden
-
     def step(params, carry, x, reset):
-        return _cell(params, carry, x @ params["w_x"] + params["bias"], reset)
+        return _lstm_cell(params["w_h"], carry, x @ params["w_x"] + params["bias"], reset)
 
     def sequence(params, carry, x, reset):
         x_proj = x @ params["w_x"] + params["bias"]  # [T, B, 4H], all steps at once
-
-        def body(carry, inputs):
-            x_proj_t, reset_t = inputs
-            return _cell(params, carry, x_proj_t, reset_t)
-
-        return jax.lax.scan(body, carry, (x_proj, reset), unroll=unroll)
+        return lstm_sequence(params["w_h"], carry, x_proj, reset, unroll)
 
     return Torso(init, initial_carry, step, sequence, h, True)
 

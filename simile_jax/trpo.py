@@ -66,7 +66,8 @@ def conjugate_gradient(
     b: Params,
     iters: int = 10,
     residual_tol: float | jax.Array = 1e-10,
-) -> Params:
+    with_residual: bool = False,
+) -> Params | tuple[Params, Params]:
     """Approximately solve ``A x = b`` for symmetric positive-definite ``A`` given by ``matvec``.
 
     Args:
@@ -76,9 +77,11 @@ def conjugate_gradient(
         times, and once the squared residual ``r.r <= residual_tol`` the remaining iterations are
         masked no-ops, so the function is jittable, vmappable and differentiable.
       residual_tol: tolerance on the squared residual norm (Schulman's convention).
+      with_residual: also return CG's residual ``r = b - A x`` (kept by the recursion, so that
+        ``x.Ax = x.(b - r)`` costs no further product).
 
     Returns:
-      x: pytree shaped like ``b``, starting from ``x0 = 0``.
+      x: pytree shaped like ``b``, starting from ``x0 = 0``; ``(x, r)`` if ``with_residual``.
     """
     iters = int(iters)
     b_flat, unravel = ravel_pytree(b)
@@ -103,8 +106,8 @@ def conjugate_gradient(
         return keep(x_new, x), keep(r_new, r), keep(p_new, p), keep(rr_new, rr)
 
     init = (jnp.zeros_like(b_flat), b_flat, b_flat, jnp.vdot(b_flat, b_flat))
-    x, _, _, _ = lax.fori_loop(0, iters, body, init)
-    return unravel(x)
+    x, r, _, _ = lax.fori_loop(0, iters, body, init)
+    return (unravel(x), unravel(r)) if with_residual else unravel(x)
 
 
 def _add_damping(hv: Params, v: Params, damping) -> Params:
@@ -260,9 +263,11 @@ def trpo_step(
     if fvp is None:
         fvp = make_fisher_vector_product(kl_fn, params, config.cg_damping)
     with jax.named_scope("conjugate_gradient"):
-        step_dir = conjugate_gradient(fvp, grad, config.cg_iters, config.cg_residual_tol)
+        step_dir, residual = conjugate_gradient(fvp, grad, config.cg_iters, config.cg_residual_tol,
+                                                with_residual=True)
         x_flat = ravel_pytree(step_dir)[0]
-        xfx = jnp.vdot(x_flat, ravel_pytree(fvp(step_dir))[0]).astype(dtype)
+        # x.Fx from CG's own residual (Fx = g - r): one Fisher product fewer than evaluating it
+        xfx = jnp.vdot(x_flat, g_flat - ravel_pytree(residual)[0]).astype(dtype)
 
     finite_dir = jnp.isfinite(surr_old) & _all_finite(g_flat) & _all_finite(x_flat) & jnp.isfinite(xfx)
     usable = finite_dir & (xfx > 0)

@@ -326,6 +326,43 @@ def test_lstm_unroll_gives_the_same_sequence(unroll):
     np.testing.assert_allclose(feats, ref, **TOL)
 
 
+def _autodiff_lstm_sequence(w_h, carry, x_proj, reset):
+    """The same recurrence as `networks.lstm_sequence`, differentiated by plain autodiff of the scan."""
+    return jax.lax.scan(lambda c, xs: networks._lstm_cell(w_h, c, *xs), carry, (x_proj, reset))
+
+
+@pytest.mark.parametrize("unroll", [1, 3])
+def test_lstm_sequence_derivatives_equal_autodiff_of_the_scan(unroll):
+    """The hand-written JVP rule against autodiff: values, JVP, VJP (every input, resets included),
+    under vmap, and second order (a Hessian-vector product, as TRPO's default Fisher product takes)."""
+    t, b, h = 6, 3, 4
+    w_h = 0.5 * normal(0, (h, 4 * h))
+    carry = networks.LSTMCarry(normal(1, (b, h)), normal(2, (b, h)))
+    x_proj = normal(3, (t, b, 4 * h))
+    reset = jnp.zeros((t, b), bool).at[0, 1].set(True).at[2, 0].set(True).at[4, 2].set(True)
+    primals = (w_h, carry, x_proj)
+    tangents = (normal(4, (h, 4 * h)), networks.LSTMCarry(normal(5, (b, h)), normal(6, (b, h))),
+                normal(7, (t, b, 4 * h)))
+    fast = lambda w, c, x: networks.lstm_sequence(w, c, x, reset, unroll)  # noqa: E731
+    slow = lambda w, c, x: _autodiff_lstm_sequence(w, c, x, reset)  # noqa: E731
+    assert_tree_close(jax.jit(fast)(*primals), slow(*primals), rtol=1e-6, atol=1e-6)
+    assert_tree_close(jax.jvp(fast, primals, tangents), jax.jvp(slow, primals, tangents), rtol=1e-5, atol=1e-6)
+    out, vjp_fast = jax.vjp(fast, *primals)
+    cotangent = jax.tree.map(lambda a: jnp.cos(jnp.arange(a.size, dtype=a.dtype).reshape(a.shape)), out)
+    assert_tree_close(vjp_fast(cotangent), jax.vjp(slow, *primals)[1](cotangent), rtol=1e-5, atol=1e-6)
+
+    def loss(seq):
+        return lambda w, c, x: jnp.sum(jnp.sin(seq(w, c, x)[1])) + jnp.sum(seq(w, c, x)[0].cell ** 2)
+
+    grads_fast = jax.vmap(jax.grad(loss(fast), argnums=(0, 1, 2)), in_axes=(0, None, None))(
+        jnp.stack([w_h, -w_h]), carry, x_proj)
+    for k, w in enumerate((w_h, -w_h)):
+        assert_tree_close(jax.tree.map(lambda g: g[k], grads_fast), jax.grad(loss(slow), argnums=(0, 1, 2))(
+            w, carry, x_proj), rtol=1e-5, atol=1e-6)
+    hvp = lambda seq: jax.jvp(jax.grad(loss(seq)), (w_h, carry, x_proj), tangents)[1]  # noqa: E731
+    assert_tree_close(hvp(fast), hvp(slow), rtol=1e-4, atol=1e-5)
+
+
 def test_make_torso_kinds():
     assert not networks.make_torso("mlp", 3, 7).recurrent
     assert networks.make_torso("mlp", 3, 7).feature_size == 7

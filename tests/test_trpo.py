@@ -142,6 +142,20 @@ def test_cg_iteration_count_matters():
     assert np.linalg.norm(x2 - exact) > 1e-1 * np.linalg.norm(exact)
 
 
+def test_cg_residual_is_b_minus_ax_and_gives_the_curvature():
+    """The residual CG returns is b - A x (so trpo_step reads x.Fx = x.(g - r) without another
+    Fisher product), also after a few iterations and once converged (masked iterations)."""
+    rng = np.random.default_rng(3)
+    m = rng.normal(size=(12, 12))
+    a = (m @ m.T / 12 + 0.1 * np.eye(12)).astype(np.float32)
+    b = rng.normal(size=12).astype(np.float32)
+    for iters in (3, 40):
+        x, r = trpo.conjugate_gradient(lambda v: jnp.asarray(a) @ v, jnp.asarray(b), iters=iters, with_residual=True)
+        x, r = np.asarray(x, np.float64), np.asarray(r, np.float64)
+        np.testing.assert_allclose(r, b - a @ x, rtol=0, atol=1e-4 * np.linalg.norm(b))
+        np.testing.assert_allclose(x @ (b - r), x @ a @ x, rtol=1e-4)
+
+
 # ---------------------------------------------------------------------------------------------
 # Fisher-vector products against the explicit Hessian of the KL.
 # ---------------------------------------------------------------------------------------------
