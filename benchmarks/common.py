@@ -5,7 +5,9 @@
 
 The JSON holds: ``device`` (platform, kind, count), ``versions`` (python, jax, jaxlib, brax, mujoco,
 mujoco-mjx, flax, optax, gymnasium, numpy; ``null`` when not installed), ``command`` (the command
-line), ``date`` (ISO 8601, UTC), then ``results`` and any extra keys.
+line), ``date`` (ISO 8601, UTC), ``commit`` (the code's git commit, ``+dirty`` when tracked files
+differ from it; where the checkout has no ``.git``, as on the GPU machine, ``$SIMILE_JAX_COMMIT``
+or ``null``), then ``results`` and any extra keys.
 """
 
 from __future__ import annotations
@@ -19,12 +21,13 @@ import platform
 import re
 import shlex
 import statistics
+import subprocess
 import sys
 import time
 from collections.abc import Callable
 from typing import Any
 
-__all__ = ["device_info", "device_slug", "versions", "command_line", "write_results", "median_seconds"]
+__all__ = ["device_info", "device_slug", "versions", "source_commit", "command_line", "write_results", "median_seconds"]
 
 _PACKAGES = ("jax", "jaxlib", "brax", "mujoco", "mujoco-mjx", "flax", "optax", "gymnasium", "numpy")
 
@@ -65,6 +68,18 @@ def versions() -> dict[str, str | None]:
     return out
 
 
+def source_commit() -> str | None:
+    """The git commit of the code being measured (see the module docstring)."""
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    try:
+        head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, check=True)
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=root,
+                               capture_output=True, text=True, check=True)
+    except (OSError, subprocess.CalledProcessError):
+        return os.environ.get("SIMILE_JAX_COMMIT")
+    return head.stdout.strip() + ("+dirty" if dirty.stdout.strip() else "")
+
+
 def command_line() -> str:
     """The command that ran this process, shell-quoted."""
     return " ".join(shlex.quote(a) for a in [os.path.basename(sys.executable), *sys.argv])
@@ -91,6 +106,7 @@ def write_results(path: str, results: Any, **extra: Any) -> str:
         "versions": versions(),
         "command": command_line(),
         "date": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
+        "commit": source_commit(),
         **extra,
         "results": results,
     }

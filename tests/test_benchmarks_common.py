@@ -1,0 +1,31 @@
+"""benchmarks/common.py: every result file names the code it measured."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from benchmarks import common  # noqa: E402
+
+
+def test_result_file_names_device_versions_command_date_and_commit(tmp_path):
+    path = common.write_results(str(tmp_path / "r.json"), [{"x": 1}], config={"a": 2})
+    payload = json.loads(Path(path).read_text())
+    assert list(payload)[:5] == ["device", "versions", "command", "date", "commit"]
+    assert payload["results"] == [{"x": 1}] and payload["config"] == {"a": 2}
+    head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=Path(__file__).parent, capture_output=True, text=True)
+    if head.returncode == 0:  # a git checkout (CI's clean clone is one)
+        assert payload["commit"].removesuffix("+dirty") == head.stdout.strip()
+
+
+def test_commit_without_git_comes_from_the_environment(monkeypatch):
+    def no_git(*args, **kwargs):
+        raise FileNotFoundError("git")
+
+    monkeypatch.setattr(common.subprocess, "run", no_git)
+    monkeypatch.setenv("SIMILE_JAX_COMMIT", "abc123")
+    assert common.source_commit() == "abc123"
+    monkeypatch.delenv("SIMILE_JAX_COMMIT")
+    assert common.source_commit() is None
