@@ -83,20 +83,23 @@ def mlp_torso(input_size: int, hidden: tuple[int, ...] = (100, 100)) -> Torso:
     return Torso(init, initial_carry, step, sequence, hidden[-1], False)
 
 
-def _lstm_gates(gates: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array]:
-    """Pre-activations `[..., 4H]` -> the input, forget, candidate and output gates, each `[..., H]`."""
-    gi, gf, gg, go = jnp.split(gates, 4, axis=-1)
-    return jax.nn.sigmoid(gi), jax.nn.sigmoid(gf), jnp.tanh(gg), jax.nn.sigmoid(go)
+def _lstm_step(w_h, carry: LSTMCarry, x_proj_t, keep_t):
+    """One LSTM step: `x_proj_t [B, 4H]` (input projection with bias), `keep_t [B, 1]` (0 where the
+    carry is reset) -> `(carry, h_t, saved)`, where `saved` holds what the JVP rule's tangent step
+    reads: the gates i, f, g, o, the reset carry `(c_{t-1}, h_{t-1})` and `tanh(c_t)`."""
+    cell_prev, hidden_prev = carry.cell * keep_t, carry.hidden * keep_t
+    gi, gf, gg, go = jnp.split(x_proj_t + hidden_prev @ w_h, 4, axis=-1)
+    i, f, g, o = jax.nn.sigmoid(gi), jax.nn.sigmoid(gf), jnp.tanh(gg), jax.nn.sigmoid(go)
+    cell = f * cell_prev + i * g
+    tanh_cell = jnp.tanh(cell)
+    hidden = o * tanh_cell
+    return LSTMCarry(cell, hidden), hidden, (i, f, g, o, cell_prev, hidden_prev, tanh_cell)
 
 
 def _lstm_cell(w_h, carry: LSTMCarry, x_proj_t, reset_t):
     """One LSTM step: `x_proj_t [B, 4H]` (input projection with bias), `reset_t [B]` -> (carry, h_t)."""
-    keep = (1.0 - reset_t.astype(x_proj_t.dtype))[:, None]
-    cell, hidden = carry.cell * keep, carry.hidden * keep
-    i, f, g, o = _lstm_gates(x_proj_t + hidden @ w_h)
-    cell = f * cell + i * g
-    hidden = o * jnp.tanh(cell)
-    return LSTMCarry(cell, hidden), hidden
+    carry, hidden, _ = _lstm_step(w_h, carry, x_proj_t, (1.0 - reset_t.astype(x_proj_t.dtype))[:, None])
+    return carry, hidden
 
 
 @functools.partial(jax.custom_jvp, nondiff_argnums=(4,))
@@ -121,13 +124,8 @@ def _lstm_sequence_jvp(unroll, primals, tangents):
     keep = (1.0 - reset.astype(x_proj.dtype))[..., None]  # [T, B, 1]
 
     def forward(c, xs):  # the primal step, keeping what the tangent step needs
-        x_proj_t, keep_t = xs
-        cell_prev, hidden_prev = c.cell * keep_t, c.hidden * keep_t
-        i, f, g, o = _lstm_gates(x_proj_t + hidden_prev @ w_h)
-        cell = f * cell_prev + i * g
-        tanh_cell = jnp.tanh(cell)
-        hidden = o * tanh_cell
-        return LSTMCarry(cell, hidden), (hidden, (i, f, g, o, cell_prev, hidden_prev, tanh_cell))
+        c, hidden, saved = _lstm_step(w_h, c, *xs)
+        return c, (hidden, saved)
 
     carry_out, (hidden, saved) = jax.lax.scan(forward, carry, (x_proj, keep), unroll=unroll)
     i, f, g, o, cell_prev, hidden_prev, tanh_cell = saved
