@@ -10,7 +10,8 @@ chunks. Everything else is the task's default (`methods.TASK_DEFAULTS`), as in `
 compare`, unless fixed for the whole sweep by `--set FIELD=VALUE` (static fields too, such as
 `classifier_steps=1`); the MuJoCo tasks need `--demos FILE`. Writes `sweep.json`: per value, the
 final true return and normalised score over seeds, the iterations to 90% and 95% of the expert,
-and the evaluation curve.
+and the evaluation curve; and `metrics.csv`: the training metrics of every value, seed and
+iteration (as `simile-jax train` writes them, with a `value` column).
 """
 
 from __future__ import annotations
@@ -94,11 +95,12 @@ def main(argv=None):
     init = jax.jit(jax.vmap(lambda k, v: trainer_for(v).init(k)))
     run = jax.jit(jax.vmap(lambda s, v: trainer_for(v).run(s, 1)))
     state = init(keys, values)
-    curves, iterations = [], []
+    curves, iterations, train_chunks = [], [], []
     start = time.time()
     for _ in range(config.num_iterations // config.eval_every):
         state, metrics = run(state, values)
         ev = jax.device_get(metrics["eval"])
+        train_chunks.append(jax.device_get(metrics["train"]))
         curves.append(np.asarray(ev["eval/return_mean"])[:, -1])
         iterations.append(int(np.asarray(ev["eval/iteration"])[0, -1]))
         by_value = curves[-1].reshape(len(args.values), args.seeds).mean(axis=1)
@@ -127,6 +129,10 @@ def main(argv=None):
                "config": runner.config_dict(config),
                "command": " ".join(["python3"] + sys.argv), "environment": runner.environment_info()}
     (out / "sweep.json").write_text(json.dumps(summary, indent=2))
+    train_metrics = {n: np.concatenate([c[n] for c in train_chunks], axis=1) for n in train_chunks[0]}
+    runner.write_train_csv(out / "metrics.csv", train_metrics,
+                           {"value": np.repeat(args.values, args.seeds).tolist(),
+                            "seed": list(range(args.seeds)) * len(args.values)})
     for r in results:
         print(f"{args.param}={r['value']:g}: final {r['final_return']['mean']:.2f} +- {r['final_return']['std']:.2f}, "
               f"normalised {r['normalized_score']['mean']:.3f}")

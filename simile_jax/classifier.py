@@ -31,6 +31,7 @@ from simile_jax import adaboost
 from simile_jax.networks import Classifier
 
 FUSIONS = ("none", "adaboost")
+FUSION_REWARDS = ("alpha", "uniform")
 REWARD_FORMS = ("positive", "negative")
 
 
@@ -84,15 +85,21 @@ def _alphas(fusion: str, expert_scores, policy_scores, expert: SequenceBatch, po
     return adaboost.adaboost_alphas(scores, labels, mask)
 
 
-def _check(fusion, reward_form=None):
+def _check(fusion, reward_form=None, fusion_reward="alpha"):
     if fusion not in FUSIONS:
         raise ValueError(f"unknown fusion {fusion!r}; expected one of {FUSIONS}")
+    if fusion_reward not in FUSION_REWARDS:
+        raise ValueError(f"unknown fusion_reward {fusion_reward!r}; expected one of {FUSION_REWARDS}")
     if reward_form is not None and reward_form not in REWARD_FORMS:
         raise ValueError(f"unknown reward_form {reward_form!r}; expected one of {REWARD_FORMS}")
 
 
-def _learner(classifier, window, optimizer, num_steps, loss_fn, reward_fn) -> ClassifierLearner:
-    """Shared plumbing: `num_steps` full-batch optimiser steps on `loss_fn`, then fresh alphas."""
+def _learner(classifier, window, optimizer, num_steps, loss_fn, reward_fn, fusion_reward) -> ClassifierLearner:
+    """Shared plumbing: `num_steps` full-batch optimiser steps on `loss_fn`, then fresh alphas.
+
+    The policy's per-step rewards are weighted by `alpha_t / mean(alpha)` (`fusion_reward="alpha"`;
+    all 1 without fusion) or left unweighted (`"uniform"`).
+    """
 
     def init(key):
         params = classifier.init(key)
@@ -109,19 +116,24 @@ def _learner(classifier, window, optimizer, num_steps, loss_fn, reward_fn) -> Cl
         (params, opt_state), metrics = jax.lax.scan(one_step, (state.params, state.opt_state), None, num_steps)
         metrics = jax.tree.map(lambda x: x[-1], metrics)
         _, alphas = loss_fn(params, expert, policy, return_alphas=True)
+        weights = adaboost.step_weights(alphas)
+        metrics["step_weight_max"], metrics["step_weight_min"] = jnp.max(weights), jnp.min(weights)
         return ClassifierState(params, opt_state, alphas), metrics
 
     def reward(state, policy):
         scores = _scores(classifier, state.params, policy)
+        if fusion_reward == "uniform":
+            return reward_fn(scores)
         return reward_fn(scores) * adaboost.step_weights(state.alphas)[:, None]
 
     return ClassifierLearner(init, update, reward)
 
 
 def make_gail(classifier: Classifier, window: int, learning_rate, num_steps: int = 1,
-              fusion: str = "none", reward_form: str = "positive", weight_decay=0.0) -> ClassifierLearner:
+              fusion: str = "none", reward_form: str = "positive", weight_decay=0.0,
+              fusion_reward: str = "alpha") -> ClassifierLearner:
     """GAIL's discriminator (Algorithm 2): logistic regression, expert (label 1) against policy."""
-    _check(fusion, reward_form)
+    _check(fusion, reward_form, fusion_reward)
     optimizer = optax.adamw(learning_rate, weight_decay=weight_decay)
 
     def loss_fn(params, expert, policy, return_alphas=False):
@@ -139,18 +151,19 @@ def make_gail(classifier: Classifier, window: int, learning_rate, num_steps: int
     def reward_fn(scores):
         return jax.nn.softplus(scores) if reward_form == "positive" else -jax.nn.softplus(-scores)
 
-    return _learner(classifier, window, optimizer, num_steps, loss_fn, reward_fn)
+    return _learner(classifier, window, optimizer, num_steps, loss_fn, reward_fn, fusion_reward)
 
 
 def make_irl(classifier: Classifier, window: int, learning_rate, num_steps: int = 1,
-             fusion: str = "none", r_max=1.0, weight_decay=1e-3, reward_form: str = "positive") -> ClassifierLearner:
+             fusion: str = "none", r_max=1.0, weight_decay=1e-3, reward_form: str = "positive",
+             fusion_reward: str = "alpha") -> ClassifierLearner:
     """Vanilla IRL's reward network (Algorithm 1): `R = r_max * tanh(h)`, minimising the reward gap.
 
     The policy is given `R + r_max` in [0, 2 r_max] (`reward_form="positive"`) or `R - r_max` in
     [-2 r_max, 0] (`"negative"`): the gap is blind to a constant, but where episodes end the sign
     decides whether the agent seeks or avoids the end (docs/simile.md).
     """
-    _check(fusion, reward_form)
+    _check(fusion, reward_form, fusion_reward)
     shift = r_max if reward_form == "positive" else -r_max
     optimizer = optax.adamw(learning_rate, weight_decay=weight_decay)
 
@@ -169,7 +182,7 @@ def make_irl(classifier: Classifier, window: int, learning_rate, num_steps: int 
     def reward_fn(scores):
         return r_max * jnp.tanh(scores) + shift
 
-    return _learner(classifier, window, optimizer, num_steps, loss_fn, reward_fn)
+    return _learner(classifier, window, optimizer, num_steps, loss_fn, reward_fn, fusion_reward)
 
 
 def sample_expert_windows(key: jax.Array, obs: jax.Array, actions: jax.Array, lengths: jax.Array,

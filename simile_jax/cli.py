@@ -151,6 +151,9 @@ def _build_parser() -> argparse.ArgumentParser:
     p.add_argument("--classifier-window", type=_positive_int, default=None,
                    help="steps per window of the discriminator / reward net, a divisor of the rollout length "
                         "(default: the whole rollout)")
+    p.add_argument("--fusion-reward", choices=("alpha", "uniform"), default=None,
+                   help="with AdaBoost fusion, the policy's per-step rewards: weighted by alpha_t / mean alpha "
+                        "(alpha, the default) or unweighted (uniform)")
     p.add_argument("--hidden-size", type=_positive_int, default=None, help="units per hidden layer")
     p.add_argument("--eval-every", type=_positive_int, default=None, help="iterations between evaluations")
     p.add_argument("--eval-episodes", type=_positive_int, default=None, help="episodes per evaluation")
@@ -428,6 +431,7 @@ def cmd_train(args) -> None:
                                          resume=args.resume, devices=mesh, num_iterations=args.iterations,
                                          num_envs=args.num_envs, rollout_length=args.rollout_length,
                                          classifier_window=args.classifier_window,
+                                         fusion_reward=args.fusion_reward,
                                          hidden_size=args.hidden_size, eval_every=args.eval_every,
                                          eval_episodes=args.eval_episodes, fisher_fraction=args.fisher_fraction,
                                          max_seconds=args.max_seconds)

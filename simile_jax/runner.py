@@ -256,17 +256,33 @@ def convergence(metrics, config: train.TrainConfig) -> dict:
     return out
 
 
+def write_train_csv(path: Path, train_metrics: dict, run_columns: dict) -> None:
+    """Per-iteration metrics `{name: [R, I]}` of R runs as CSV, one row per run and iteration.
+
+    `run_columns` `{column: R labels}` names the runs, e.g. `{"seed": range(R)}`; each row then holds
+    those labels, the iteration (1..I) and every metric, columns sorted by name.
+    """
+    names = sorted(train_metrics)
+    values = {n: np.asarray(train_metrics[n]) for n in names}
+    runs, iters = values[names[0]].shape[:2]
+    labels = {c: list(v) for c, v in run_columns.items()}
+    for c, v in labels.items():
+        if len(v) != runs:
+            raise ValueError(f"run column {c!r} has {len(v)} labels for {runs} runs")
+    with open(path, "w", newline="") as f:
+        writer = csv.writer(f)
+        writer.writerow(list(labels) + ["iteration"] + names)
+        for r in range(runs):
+            for i in range(iters):
+                writer.writerow([labels[c][r] for c in labels] + [i + 1] + [float(values[n][r, i]) for n in names])
+
+
 def write_metrics(out: Path, metrics: dict) -> None:
     """Per-iteration metrics as CSV (one row per seed and iteration) and TensorBoard (seed 0..S-1)."""
     train_m = metrics["train"]
     names = sorted(train_m)
     seeds, iters = np.asarray(train_m[names[0]]).shape[:2]
-    with open(out / "metrics.csv", "w", newline="") as f:
-        writer = csv.writer(f)
-        writer.writerow(["seed", "iteration"] + names)
-        for s in range(seeds):
-            for i in range(iters):
-                writer.writerow([s, i + 1] + [float(np.asarray(train_m[n])[s, i]) for n in names])
+    write_train_csv(out / "metrics.csv", train_m, {"seed": range(seeds)})
     ev = metrics["eval"]
     with open(out / "eval_curve.csv", "w", newline="") as f:
         writer = csv.writer(f)

@@ -50,6 +50,9 @@ class TrainConfig:
     policy: str = _static("mlp")  # policy torso: "mlp" or "lstm" (SIMILE)
     classifier: str = _static("mlp")  # discriminator / reward-net torso: "mlp" or "lstm"
     fusion: str = _static("none")  # per-step output fusion: "none" or "adaboost"
+    # with fusion, the policy's per-step rewards: "alpha" (weighted by alpha_t / mean alpha, step t of
+    # its classifier window) or "uniform" (unweighted; the alphas then only fuse the classifier's loss)
+    fusion_reward: str = _static("alpha")
     reward_form: str = _static("positive")  # reward sign: "positive" (GAIL -log(1-D), IRL R + r_max) or "negative"
     num_envs: int = _static(100)  # B, parallel environments
     rollout_length: int = _static(50)  # T, steps per env per iteration
@@ -96,6 +99,9 @@ def validate_config(config: TrainConfig) -> None:
             raise ValueError(f"unknown {name} {getattr(config, name)!r}; expected one of {networks.TORSOS}")
     if config.fusion not in classifier.FUSIONS:
         raise ValueError(f"unknown fusion {config.fusion!r}; expected one of {classifier.FUSIONS}")
+    if config.fusion_reward not in classifier.FUSION_REWARDS:
+        raise ValueError(f"unknown fusion_reward {config.fusion_reward!r}; expected one of "
+                         f"{classifier.FUSION_REWARDS}")
     if config.reward_form not in classifier.REWARD_FORMS:
         raise ValueError(f"unknown reward_form {config.reward_form!r}; expected one of {classifier.REWARD_FORMS}")
     for name in ("num_envs", "rollout_length", "num_iterations", "eval_every", "eval_episodes", "hidden_size",
@@ -283,10 +289,10 @@ def make_trainer(config: TrainConfig, env, demos=None, mesh: jax.sharding.Mesh |
                                        cfg.hidden_size, cfg.lstm_unroll)
         if cfg.method == "gail":
             learner = classifier.make_gail(net, W, cfg.classifier_lr, cfg.classifier_steps, cfg.fusion,
-                                           cfg.reward_form, cfg.classifier_weight_decay)
+                                           cfg.reward_form, cfg.classifier_weight_decay, cfg.fusion_reward)
         else:
             learner = classifier.make_irl(net, W, cfg.classifier_lr, cfg.classifier_steps, cfg.fusion, cfg.r_max,
-                                          cfg.classifier_weight_decay, cfg.reward_form)
+                                          cfg.classifier_weight_decay, cfg.reward_form, cfg.fusion_reward)
 
     def init(key):
         key_policy, key_value, key_classifier, key_env, key_run = jax.random.split(key, 5)

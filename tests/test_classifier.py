@@ -273,6 +273,11 @@ def test_adaboost_alphas_stored_after_update(world, gail_lstm_ada):
         np.asarray(t.scores(t.state.params, e)), np.asarray(t.scores(t.state.params, p)), e, p
     )
     np.testing.assert_allclose(t.state.alphas, expected, rtol=1e-5, atol=1e-6)
+    # the spread of the per-step reward weights alpha / mean(alpha) is reported
+    weights = expected / expected.mean()
+    assert weights.max() > 1.01
+    np.testing.assert_allclose(float(t.metrics["step_weight_max"]), weights.max(), rtol=1e-4)
+    np.testing.assert_allclose(float(t.metrics["step_weight_min"]), weights.min(), rtol=1e-4, atol=1e-6)
 
 
 def test_gail_reward_signs_and_values(world, gail_mlp):
@@ -306,6 +311,24 @@ def test_gail_adaboost_reward_weighted_by_alphas(world, gail_lstm_ada):
     live = alphas > 0
     assert reward[live].min() > 0
     np.testing.assert_array_equal(reward[~live], 0.0)
+
+
+@pytest.mark.parametrize("method", ["gail", "irl"])
+def test_uniform_fusion_reward_leaves_the_steps_unweighted(world, gail_lstm_ada, method):
+    """fusion_reward="uniform": the same trained state gives each step its plain reward."""
+    t = gail_lstm_ada
+    assert np.asarray(t.state.alphas).std() > 0.01  # the weighting would change something
+    batch = world.policy_test
+    h = np.asarray(t.scores(t.state.params, batch), np.float64)
+    make = classifier.make_gail if method == "gail" else classifier.make_irl
+    uniform = make(t.clf, W, 3e-3, fusion="adaboost", fusion_reward="uniform")
+    expected = np.logaddexp(0.0, h) if method == "gail" else np.tanh(h) + 1.0
+    np.testing.assert_allclose(np.asarray(uniform.reward(t.state, batch)), expected, rtol=1e-5, atol=1e-6)
+    # and the update is the same as with weighted rewards: only the policy's reward changes
+    weighted = make(t.clf, W, 3e-3, fusion="adaboost")
+    a, _ = jax.jit(uniform.update)(t.state, world.expert_train, world.policy_train)
+    b, _ = jax.jit(weighted.update)(t.state, world.expert_train, world.policy_train)
+    np.testing.assert_allclose(a.alphas, b.alphas, rtol=1e-6)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -351,6 +374,8 @@ def test_unknown_switches_raise():
         classifier.make_irl(clf, W, 1e-3, fusion="x")
     with pytest.raises(ValueError, match="unknown reward_form"):
         classifier.make_irl(clf, W, 1e-3, reward_form="zero")
+    with pytest.raises(ValueError, match="unknown fusion_reward 'sum'"):
+        classifier.make_gail(clf, W, 1e-3, fusion_reward="sum")
 
 
 def test_irl_negative_form_is_never_positive():

@@ -206,6 +206,28 @@ def test_bad_options(capsys, demos_file, tmp_path):
         train_args(demos_file, tmp_path / "o", "cartpole", "gail", "--simile", "--no-simile"),
         "not allowed with",
     )
+    run_error(
+        capsys,
+        train_args(demos_file, tmp_path / "o", "cartpole", "gail+simile", "--fusion-reward", "sum"),
+        "--fusion-reward",
+    )
+
+
+def test_fusion_reward_reaches_the_config(monkeypatch, demos_file, tmp_path):
+    """The parser's choices are the library's, and the option is passed on to the run."""
+    from simile_jax import classifier, runner
+
+    seen = {}
+
+    def fake_train_imitation(*args, **kwargs):
+        seen.update(kwargs)
+        return {"task": "cartpole", "method": "gail+simile", "seeds": 1, "final_return": 0.0}
+
+    monkeypatch.setattr(runner, "train_imitation", fake_train_imitation)
+    for choice in classifier.FUSION_REWARDS:
+        argv = train_args(demos_file, tmp_path / choice, "cartpole", "gail+simile", "--fusion-reward", choice)
+        assert cli.main([str(a) for a in argv]) == 0
+        assert seen["fusion_reward"] == choice
 
 
 # ---------------------------------------------------------------------------------------------

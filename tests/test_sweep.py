@@ -1,5 +1,6 @@
 """experiments/sweep.py: one traced hyperparameter, every (value, seed) pair in one program."""
 
+import csv
 import json
 import sys
 from pathlib import Path
@@ -32,6 +33,16 @@ def test_a_small_sweep_writes_one_result_per_value(tmp_path):
         assert r["eval_iterations"] == [2, 4]
         assert len(r["final_return"]["values"]) == 2
         assert all(0.0 < x <= 200.0 for x in r["final_return"]["values"])
+    with open(out / "metrics.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert [(float(r["value"]), int(r["seed"]), int(r["iteration"])) for r in rows] == [
+        (v, s, i) for v in (1e-3, 1e-4) for s in (0, 1) for i in (1, 2, 3, 4)]
+    # seed s has the same key under every value: its first rollout (before any update) is the same
+    first = {(float(r["value"]), int(r["seed"])): r for r in rows if r["iteration"] == "1"}
+    for s in (0, 1):
+        assert first[(1e-3, s)]["entropy"] == first[(1e-4, s)]["entropy"]
+    assert first[(1e-3, 0)]["entropy"] != first[(1e-3, 1)]["entropy"]
+    assert len({r["classifier/loss"] for r in rows if r["iteration"] == "4"}) == 4  # the four runs differ
 
 
 def test_set_fixes_other_fields_and_refuses_unknown_ones(tmp_path, capsys):

@@ -96,7 +96,8 @@ def test_hyperparameters_are_traced_leaves(env, demos):
 
 @pytest.mark.parametrize("change, message", [
     (dict(method="dagger"), "unknown method"), (dict(policy="gru"), "unknown policy"),
-    (dict(fusion="vote"), "unknown fusion"), (dict(num_envs=0), "num_envs"),
+    (dict(fusion="vote"), "unknown fusion"), (dict(fusion_reward="sum"), "unknown fusion_reward"),
+    (dict(num_envs=0), "num_envs"),
     (dict(num_iterations=7, eval_every=3), "multiple of eval_every"), (dict(gamma=1.5), "gamma"),
     (dict(max_kl=0.0), "max_kl"), (dict(method="rl", fusion="adaboost"), "adaboost"),
     (dict(fisher_fraction=0.0), "fisher_fraction"), (dict(fisher_fraction=1.5), "fisher_fraction"),
