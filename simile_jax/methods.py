@@ -20,6 +20,12 @@ METHOD_SWITCHES: dict[str, dict] = {
     "irl+lstm-policy": dict(method="irl", policy="lstm", classifier="mlp", fusion="none"),
     "irl+lstm-classifier": dict(method="irl", policy="mlp", classifier="lstm", fusion="none"),
     "irl+simile-nofusion": dict(method="irl", policy="lstm", classifier="lstm", fusion="none"),
+    # SIMILE whose AdaBoost fusion makes the classifier's loss but leaves the policy's per-step
+    # rewards unweighted (TrainConfig.fusion_reward; docs/simile.md)
+    "gail+simile-unweighted": dict(method="gail", policy="lstm", classifier="lstm", fusion="adaboost",
+                                   fusion_reward="uniform"),
+    "irl+simile-unweighted": dict(method="irl", policy="lstm", classifier="lstm", fusion="adaboost",
+                                  fusion_reward="uniform"),
 }
 TABLE1_METHODS = ("bc", "irl", "irl+simile", "gail", "gail+simile")
 METHOD_NAMES = ("bc", "bc+simile") + tuple(METHOD_SWITCHES)

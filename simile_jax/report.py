@@ -21,8 +21,10 @@ _PAPER_TASK = {"cartpole": "CartPole", "acrobot": "Acrobot", "mountaincar": "Mou
 _PAPER_METHOD = {"bc": "BC", "irl": "IRL", "irl+simile": "IRL+SIMILE", "gail": "GAIL", "gail+simile": "GAIL+SIMILE",
                  "expert": "Expert", "random": "Random"}
 TABLE1_ORDER = ("irl", "irl+simile", "bc", "gail", "gail+simile")
-ABLATIONS = {"gail": ("gail", "gail+lstm-policy", "gail+lstm-classifier", "gail+simile-nofusion", "gail+simile"),
-             "irl": ("irl", "irl+lstm-policy", "irl+lstm-classifier", "irl+simile-nofusion", "irl+simile")}
+ABLATIONS = {"gail": ("gail", "gail+lstm-policy", "gail+lstm-classifier", "gail+simile-nofusion",
+                      "gail+simile-unweighted", "gail+simile"),
+             "irl": ("irl", "irl+lstm-policy", "irl+lstm-classifier", "irl+simile-nofusion",
+                     "irl+simile-unweighted", "irl+simile")}
 _SIMILE_OF = {"gail": "gail+simile", "irl": "irl+simile", "bc": "bc+simile"}
 
 
@@ -226,7 +228,7 @@ def _smaller(simile: float, base: float) -> str:
 
 def ablation_table(results) -> str | None:
     """SIMILE's parts one at a time: normalised score (mean +- std over seeds), or None if no ablation ran."""
-    if not any(m in (ABLATIONS["gail"][1:4] + ABLATIONS["irl"][1:4]) for _, m in results):
+    if not any(m in (ABLATIONS["gail"][1:-1] + ABLATIONS["irl"][1:-1]) for _, m in results):
         return None
     tasks = _tasks(results)
     lines = ["| method | " + " | ".join(tasks) + " |", "|---|" + "---|" * len(tasks)]

@@ -193,3 +193,23 @@ def test_user_errors_are_one_line(argv, message, capsys, tmp_path):
     assert cli.main(argv + (["--out", str(tmp_path / "r")] if argv[0] == "reproduce" else [])) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and message in err[0]
+
+
+def test_ablation_table_has_a_row_per_part_and_refuses_a_grid_without_one():
+    def run(*values):
+        return {"final_return": {"values": list(values)}, "expert_score": 100.0, "random_score": 0.0}
+
+    results = {("cartpole", "gail"): run(90.0, 100.0), ("cartpole", "gail+simile-unweighted"): run(50.0, 70.0),
+               ("cartpole", "gail+simile"): run(20.0, 40.0)}
+    table = report_mod.ablation_table(results)
+    rows = {line.split(" | ")[0].lstrip("| "): line for line in table.splitlines()[2:]}
+    assert list(rows) == list(report_mod.ABLATIONS["gail"] + report_mod.ABLATIONS["irl"])
+    assert "0.950 +- 0.050" in rows["gail"] and "0.600 +- 0.100" in rows["gail+simile-unweighted"]
+    assert rows["gail+lstm-policy"].endswith("| - |")
+    # the Table 1 methods alone are no ablation
+    assert report_mod.ablation_table({k: v for k, v in results.items() if k[1] != "gail+simile-unweighted"}) is None
+    # and every ablation is a method the grid and `train` know
+    from simile_jax import methods
+    for family in report_mod.ABLATIONS.values():
+        assert set(family) <= set(methods.METHOD_NAMES)
+    assert methods.method_switches("irl+simile-unweighted")["fusion_reward"] == "uniform"
