@@ -1,4 +1,4 @@
-"""Files shipped with the package: experts (classic control, hopper and ant) and the classic tasks' K = 10
+"""Files shipped with the package: experts (classic control and the MuJoCo tasks) and the classic tasks' K = 10
 demonstrations."""
 
 from __future__ import annotations

@@ -8,7 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from simile_jax import networks, normalizer, policy_io
+from simile_jax import assets, networks, normalizer, policy_io
 from simile_jax.policy_io import PolicyFileError
 
 CASES = {
@@ -205,3 +205,15 @@ def test_final_policies_per_seed_are_replaced_whole(tmp_path):
             jax.tree.map(np.testing.assert_array_equal, loaded, expected)
             assert meta["seed_index"] == i and meta["trained_by"] == "gail"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["policies"]
+
+
+@pytest.mark.parametrize("task", sorted(p.name for p in (assets.ASSETS / "experts").iterdir()))
+def test_every_shipped_expert_loads_for_its_task(task):
+    """Each expert under simile_jax/assets/experts loads with the task's shapes and says how it was made."""
+    from simile_jax import envs
+
+    _, _, _, meta = policy_io.load_policy(assets.expert_path(task), task=task)
+    env = envs.make(task)
+    assert (meta["observation_size"], meta["action_size"]) == (env.observation_size, env.action_size)
+    assert meta["trained_by"] == "trpo"
+    assert (assets.expert_path(task) / "evaluation.json").exists()
