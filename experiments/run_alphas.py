@@ -13,10 +13,11 @@ import json
 import sys
 from pathlib import Path
 
+import jax
 import numpy as np
 import orbax.checkpoint as ocp
 
-from simile_jax import checkpoint
+from simile_jax import adaboost, checkpoint
 
 
 def run_alphas(run: Path) -> dict:
@@ -31,8 +32,7 @@ def run_alphas(run: Path) -> dict:
     state = ocp.PyTreeCheckpointer().restore(str((step_dir / "state").resolve()))
     index = [path for path, _, _ in meta["state"]].index(".classifier_state.alphas")
     alphas = np.asarray(state[f"{index:05d}"], np.float64)  # checkpoint items are named by leaf index
-    mean = alphas.mean(axis=1, keepdims=True)
-    weights = np.where(mean > 0, alphas / np.maximum(mean, 1e-12), 1.0)  # as adaboost.step_weights
+    weights = np.asarray(jax.vmap(adaboost.step_weights)(alphas), np.float64)  # per seed
     return {"iteration": max(steps), "alphas": alphas.round(4).tolist(), "step_weights": weights.round(3).tolist(),
             "command": "python3 experiments/run_alphas.py " + str(run)}
 
