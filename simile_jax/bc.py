@@ -52,6 +52,23 @@ def to_sequences(demos, stats: normalizer.RunningStats) -> Sequences:
     return Sequences(obs, action, prev_action, reset, mask)
 
 
+def minibatch_nll(policy, params, seq: Sequences, key, batch_size: int):
+    """Mean NLL of a feed-forward `policy` on `batch_size` real steps of `seq`, drawn uniformly with replacement.
+
+    Only the drawn steps go through the network (a [1, batch_size] sequence), so one step costs the
+    same whatever the number of demonstrations.
+    """
+    flat_mask = seq.mask.reshape(-1)
+    idx = jax.random.choice(key, flat_mask.shape[0], (batch_size,), p=flat_mask / flat_mask.sum())
+
+    def pick(x):  # [T, K, ...] -> [1, batch_size, ...]
+        return x.reshape((-1,) + x.shape[2:])[idx][None]
+
+    d = policy.sequence(params, policy.initial_carry(batch_size), pick(seq.obs), pick(seq.prev_action),
+                        pick(seq.reset))
+    return -jnp.mean(policy.distribution.log_prob(d, pick(seq.action)))
+
+
 def make_bc(config: BCConfig, env, train_demos, test_demos):
     """A pure `train(key) -> ((params, obs_stats), metrics)` for behavioural cloning."""
     policy = networks.make_policy(config.policy, env.observation_size, env.action_size, env.discrete,
@@ -62,19 +79,14 @@ def make_bc(config: BCConfig, env, train_demos, test_demos):
     optimizer = optax.adam(config.learning_rate)
     dist = policy.distribution
 
-    def nll(params, seq: Sequences, step_weights=None):
+    def nll(params, seq: Sequences):
         d = policy.sequence(params, policy.initial_carry(seq.obs.shape[1]), seq.obs, seq.prev_action, seq.reset)
-        weights = seq.mask if step_weights is None else seq.mask * step_weights
-        return -jnp.sum(dist.log_prob(d, seq.action) * weights) / jnp.maximum(jnp.sum(weights), 1.0)
+        return -jnp.sum(dist.log_prob(d, seq.action) * seq.mask) / jnp.maximum(jnp.sum(seq.mask), 1.0)
 
     def loss(params, key):
         if policy.recurrent:
             return nll(params, train_seq)
-        # MLP: a minibatch of real steps, drawn uniformly
-        flat_mask = train_seq.mask.reshape(-1)
-        idx = jax.random.choice(key, flat_mask.shape[0], (config.batch_size,), p=flat_mask / flat_mask.sum())
-        counts = jnp.zeros_like(flat_mask).at[idx].add(1.0).reshape(train_seq.mask.shape)
-        return nll(params, train_seq, counts)
+        return minibatch_nll(policy, params, train_seq, key, config.batch_size)
 
     def train(key):
         key_init, key_steps, key_eval = jax.random.split(key, 3)

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from cartpole_helpers import cartpole_metadata, controller_action, time_major_demos
 
-from simile_jax import bc, data, envs, normalizer
+from simile_jax import bc, data, envs, networks, normalizer
 
 K = 10
 
@@ -161,3 +161,29 @@ def test_lstm_bc_nll_decreases(env, demos):
     assert curve[-1] < 0.6 * np.log(2), curve
     np.testing.assert_allclose(float(fit.metrics["best_test_nll"]), curve.min(), rtol=1e-6)
     np.testing.assert_allclose(float(fit.nll(fit.params, fit.test_seq)), curve.min(), rtol=1e-5)
+
+
+def test_minibatch_nll_is_the_mean_over_the_drawn_steps(env, demos):
+    """The MLP's minibatch loss equals the same draw written as step counts over the whole padded sequence."""
+    train_demos, _ = demos
+    stats = normalizer.update_stats(normalizer.init_stats(env.observation_size), jnp.asarray(train_demos.obs),
+                                    jnp.asarray(train_demos.mask))
+    seq = bc.to_sequences(train_demos, stats)
+    seq = seq.replace(mask=seq.mask.at[150:, 0].set(0.0))  # padding the draw must skip
+    policy = networks.make_policy("mlp", env.observation_size, env.action_size, env.discrete, 16)
+    params = policy.init(jax.random.key(3))
+    key, batch = jax.random.key(4), 64
+    flat_mask = seq.mask.reshape(-1)
+    idx = jax.random.choice(key, flat_mask.shape[0], (batch,), p=flat_mask / flat_mask.sum())
+    assert np.all(np.asarray(flat_mask)[np.asarray(idx)] == 1.0)
+    counts = jnp.zeros_like(flat_mask).at[idx].add(1.0).reshape(seq.mask.shape)
+    d = policy.sequence(params, policy.initial_carry(seq.obs.shape[1]), seq.obs, seq.prev_action, seq.reset)
+    logp = policy.distribution.log_prob(d, seq.action)
+    expected = -jnp.sum(logp * seq.mask * counts) / jnp.sum(seq.mask * counts)
+    got = bc.minibatch_nll(policy, params, seq, key, batch)
+    np.testing.assert_allclose(float(got), float(expected), rtol=1e-5)
+    grad_got = jax.grad(lambda p: bc.minibatch_nll(policy, p, seq, key, batch))(params)
+    grad_expected = jax.grad(lambda p: -jnp.sum(policy.distribution.log_prob(
+        policy.sequence(p, policy.initial_carry(seq.obs.shape[1]), seq.obs, seq.prev_action, seq.reset),
+        seq.action) * seq.mask * counts) / jnp.sum(seq.mask * counts))(params)
+    jax.tree.map(lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-6), grad_got, grad_expected)
