@@ -177,13 +177,12 @@ def test_minibatch_nll_is_the_mean_over_the_drawn_steps(env, demos):
     idx = jax.random.choice(key, flat_mask.shape[0], (batch,), p=flat_mask / flat_mask.sum())
     assert np.all(np.asarray(flat_mask)[np.asarray(idx)] == 1.0)
     counts = jnp.zeros_like(flat_mask).at[idx].add(1.0).reshape(seq.mask.shape)
-    d = policy.sequence(params, policy.initial_carry(seq.obs.shape[1]), seq.obs, seq.prev_action, seq.reset)
-    logp = policy.distribution.log_prob(d, seq.action)
-    expected = -jnp.sum(logp * seq.mask * counts) / jnp.sum(seq.mask * counts)
-    got = bc.minibatch_nll(policy, params, seq, key, batch)
+
+    def weighted_nll(p):  # the draw as step counts over the whole padded sequence
+        d = policy.sequence(p, policy.initial_carry(seq.obs.shape[1]), seq.obs, seq.prev_action, seq.reset)
+        return -jnp.sum(policy.distribution.log_prob(d, seq.action) * seq.mask * counts) / jnp.sum(seq.mask * counts)
+
+    expected, grad_expected = jax.value_and_grad(weighted_nll)(params)
+    got, grad_got = jax.value_and_grad(lambda p: bc.minibatch_nll(policy, p, seq, key, batch))(params)
     np.testing.assert_allclose(float(got), float(expected), rtol=1e-5)
-    grad_got = jax.grad(lambda p: bc.minibatch_nll(policy, p, seq, key, batch))(params)
-    grad_expected = jax.grad(lambda p: -jnp.sum(policy.distribution.log_prob(
-        policy.sequence(p, policy.initial_carry(seq.obs.shape[1]), seq.obs, seq.prev_action, seq.reset),
-        seq.action) * seq.mask * counts) / jnp.sum(seq.mask * counts))(params)
     jax.tree.map(lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-6), grad_got, grad_expected)
