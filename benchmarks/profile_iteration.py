@@ -124,17 +124,19 @@ def profile(method: str, fisher_fraction: float, args) -> dict:
     trainer = train.make_trainer(config, env, demos)
     state = jax.jit(trainer.init)(jax.random.key(0))
     n = args.iterations
-    compiled = jax.jit(lambda s: jax.lax.scan(lambda c, _: trainer.iteration(c), s, None, n)).lower(state).compile()
+    expert = trainer.expert  # an argument, as in runner.run_training
+    compiled = jax.jit(lambda s, e: jax.lax.scan(lambda c, _: trainer.iteration(c, e), s, None, n)).lower(
+        state, expert).compile()
     for _ in range(2):
-        state = jax.block_until_ready(compiled(state)[0])
+        state = jax.block_until_ready(compiled(state, expert)[0])
     t0 = time.perf_counter()
     for _ in range(args.calls):
-        state = jax.block_until_ready(compiled(state)[0])
+        state = jax.block_until_ready(compiled(state, expert)[0])
     wall = (time.perf_counter() - t0) / (args.calls * n)
     with tempfile.TemporaryDirectory() as trace_dir:
         jax.profiler.start_trace(trace_dir, create_perfetto_trace=True)
         for _ in range(args.calls):
-            state = jax.block_until_ready(compiled(state)[0])
+            state = jax.block_until_ready(compiled(state, expert)[0])
         jax.profiler.stop_trace()
         (path,) = glob.glob(os.path.join(trace_dir, "**", "perfetto_trace.json.gz"), recursive=True)
         with gzip.open(path) as f:

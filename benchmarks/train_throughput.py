@@ -64,19 +64,21 @@ def bench(env, demos, method: str, num_envs: int, rollout_length: int, iteration
     mesh = None if devices is None else train.make_mesh(devices)  # --devices: the sharded path
     trainer = train.make_trainer(config, env, demos if switches["method"] != "rl" else None, mesh=mesh)
     state = jax.jit(trainer.init)(jax.random.key(0))
-    run_iterations = jax.jit(lambda s: jax.lax.scan(lambda c, _: trainer.iteration(c), s, None, iterations))
+    run_iterations = jax.jit(lambda s, e: jax.lax.scan(lambda c, _: trainer.iteration(c, e), s, None, iterations))
     if mesh is not None:
         shardings = train.state_shardings(state, mesh)
         state = jax.device_put(state, shardings)
         replicated = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec())
-        run_iterations = jax.jit(run_iterations, in_shardings=(shardings,), out_shardings=(shardings, replicated))
+        run_iterations = jax.jit(run_iterations, in_shardings=(shardings, replicated),
+                                 out_shardings=(shardings, replicated))
     t0 = time.perf_counter()
-    compiled = run_iterations.lower(state).compile()
+    expert = trainer.expert  # an argument, as in runner.run_training
+    compiled = run_iterations.lower(state, expert).compile()
     compile_s = time.perf_counter() - t0
-    state_box = [jax.block_until_ready(compiled(state)[0])]  # warm-up
+    state_box = [jax.block_until_ready(compiled(state, expert)[0])]  # warm-up
 
     def once():
-        state_box[0] = jax.block_until_ready(compiled(state_box[0])[0])
+        state_box[0] = jax.block_until_ready(compiled(state_box[0], expert)[0])
 
     seconds, samples = median_seconds(once, repeats)
     per_iteration = seconds / iterations

@@ -130,8 +130,8 @@ def run_ours(method: str, demos, args, seeds: int = 1, fisher_fraction: float = 
                                fisher_fraction=fisher_fraction)
     trainer = train.make_trainer(config, env, demos)
 
-    def block(state):
-        return jax.lax.scan(lambda s, _: trainer.iteration(s), state, None, config.eval_every)
+    def block(state, expert):  # the demonstrations an argument, as in runner.run_training
+        return jax.lax.scan(lambda s, _: trainer.iteration(s, expert), state, None, config.eval_every)
 
     def evaluate(state):  # as trainer.run does after each block
         key_eval, key = jax.random.split(state.key)
@@ -140,13 +140,14 @@ def run_ours(method: str, demos, args, seeds: int = 1, fisher_fraction: float = 
 
     init = trainer.init
     if seeds > 1:
-        init, block, evaluate = jax.vmap(init), jax.vmap(block), jax.vmap(evaluate)
+        init, block, evaluate = jax.vmap(init), jax.vmap(block, in_axes=(0, None)), jax.vmap(evaluate)
         key = jax.random.split(jax.random.key(args.seed), seeds)
     else:
         key = jax.random.key(args.seed)
     t0 = time.perf_counter()
     state = jax.block_until_ready(jax.jit(init)(key))
-    block_c = jax.jit(block).lower(state).compile()
+    expert = trainer.expert
+    block_c = jax.jit(block).lower(state, expert).compile()
     eval_c = jax.jit(evaluate).lower(state).compile()
     compile_seconds = time.perf_counter() - t0
 
@@ -155,7 +156,7 @@ def run_ours(method: str, demos, args, seeds: int = 1, fisher_fraction: float = 
     block_seconds, curve = [], []
     for b in range(config.num_iterations // config.eval_every):
         t0 = time.perf_counter()
-        state, metrics = block_c(state)
+        state, metrics = block_c(state, expert)
         jax.block_until_ready((state, metrics))
         dt = time.perf_counter() - t0
         train_seconds += dt

@@ -69,13 +69,27 @@ def minibatch_nll(policy, params, seq: Sequences, key, batch_size: int):
     return -jnp.mean(policy.distribution.log_prob(d, pick(seq.action)))
 
 
+class BCData(flax.struct.PyTreeNode):
+    """What BC trains on: the train and test splits as `Sequences`, normalised by `stats` (the train split's)."""
+
+    train: Sequences
+    test: Sequences
+    stats: normalizer.RunningStats
+
+
 def make_bc(config: BCConfig, env, train_demos, test_demos):
-    """A pure `train(key) -> ((params, obs_stats), metrics)` for behavioural cloning."""
+    """`(policy, train)`: a pure `train(key, data=None) -> ((params, obs_stats), metrics)` for
+    behavioural cloning.
+
+    `data` is the demonstrations as `BCData` (`train.data` holds them). Left out, they are closed
+    over and so embedded in the compiled program as constants; pass `train.data` as an argument
+    under `jit` (`vmap` it with `in_axes=None`) to keep the program small (see `train.py`).
+    """
     policy = networks.make_policy(config.policy, env.observation_size, env.action_size, env.discrete,
                                   config.hidden_size)
     stats = normalizer.update_stats(normalizer.init_stats(env.observation_size), jnp.asarray(train_demos.obs),
                                     jnp.asarray(train_demos.mask))
-    train_seq, test_seq = to_sequences(train_demos, stats), to_sequences(test_demos, stats)
+    default_data = BCData(to_sequences(train_demos, stats), to_sequences(test_demos, stats), stats)
     optimizer = optax.adam(config.learning_rate)
     dist = policy.distribution
 
@@ -83,12 +97,13 @@ def make_bc(config: BCConfig, env, train_demos, test_demos):
         d = policy.sequence(params, policy.initial_carry(seq.obs.shape[1]), seq.obs, seq.prev_action, seq.reset)
         return -jnp.sum(dist.log_prob(d, seq.action) * seq.mask) / jnp.maximum(jnp.sum(seq.mask), 1.0)
 
-    def loss(params, key):
+    def loss(params, key, train_seq):
         if policy.recurrent:
             return nll(params, train_seq)
         return minibatch_nll(policy, params, train_seq, key, config.batch_size)
 
-    def train(key):
+    def train(key, data: BCData | None = None):
+        data = default_data if data is None else data
         key_init, key_steps, key_eval = jax.random.split(key, 3)
         params = policy.init(key_init)
 
@@ -97,13 +112,13 @@ def make_bc(config: BCConfig, env, train_demos, test_demos):
 
             def one_step(carry, key_step):
                 params, opt_state = carry
-                value, grads = jax.value_and_grad(loss)(params, key_step)
+                value, grads = jax.value_and_grad(loss)(params, key_step, data.train)
                 updates, opt_state = optimizer.update(grads, opt_state, params)
                 return (optax.apply_updates(params, updates), opt_state), value
 
             (params, opt_state), train_nll = jax.lax.scan(one_step, (params, opt_state),
                                                           jax.random.split(key_block, config.eval_every))
-            test_nll = nll(params, test_seq)
+            test_nll = nll(params, data.test)
             better = test_nll < best_nll
             best_params = jax.tree.map(lambda new, old: jnp.where(better, new, old), params, best_params)
             best_nll = jnp.where(better, test_nll, best_nll)
@@ -112,9 +127,10 @@ def make_bc(config: BCConfig, env, train_demos, test_demos):
         num_blocks = max(config.num_steps // config.eval_every, 1)
         carry = (params, optimizer.init(params), params, jnp.inf)
         (_, _, best, best_nll), curve = jax.lax.scan(block, carry, jax.random.split(key_steps, num_blocks))
-        returns = rollout.evaluate(env, policy, best, stats, key_eval, config.eval_episodes)
+        returns = rollout.evaluate(env, policy, best, data.stats, key_eval, config.eval_episodes)
         metrics = {"curve": curve, "best_test_nll": best_nll,
                    "eval/return_mean": jnp.mean(returns), "eval/return_std": jnp.std(returns)}
-        return (best, stats), metrics
+        return (best, data.stats), metrics
 
+    train.data = default_data
     return policy, train

@@ -172,8 +172,14 @@ def run_training(config: train.TrainConfig, env, demos, seeds: int, seed: int = 
     shardings = train.state_shardings(jax.eval_shape(jax.vmap(trainer.init), keys), mesh, env_axis=1)
     replicated = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec())
     init = jax.jit(jax.vmap(trainer.init), in_shardings=replicated, out_shardings=shardings)
-    run = jax.jit(jax.vmap(lambda s: trainer.run(s, chunk_evals)), in_shardings=(shardings,),
-                  out_shardings=(shardings, replicated))
+    # the demonstrations are an argument, not constants of the program (see train.py)
+    run_chunk = jax.jit(jax.vmap(lambda s, e: trainer.run(s, chunk_evals, e), in_axes=(0, None)),
+                        in_shardings=(shardings, replicated), out_shardings=(shardings, replicated))
+    expert = jax.device_put(trainer.expert, replicated)
+
+    def run(state):
+        return run_chunk(state, expert)
+
     info = run_info(config, env, demos, seeds, seed, chunk_iterations)
     ckpt = None
     if checkpoint_dir is not None and jax.process_count() > 1:
@@ -465,7 +471,8 @@ def train_bc(task: str, env, demos, seeds: int, out: Path | None, simile: bool =
     config = bc.BCConfig(policy="lstm" if simile else "mlp", **{k: v for k, v in overrides.items() if v is not None})
     _, fn = bc.make_bc(config, env, train_demos, test_demos)
     t0 = time.time()
-    (params, stats), metrics = jax.device_get(jax.jit(jax.vmap(fn))(jax.random.split(jax.random.key(seed), seeds)))
+    keys = jax.random.split(jax.random.key(seed), seeds)
+    (params, stats), metrics = jax.device_get(jax.jit(jax.vmap(fn, in_axes=(0, None)))(keys, fn.data))
     elapsed = time.time() - t0
     expert_score = float(demos.metadata["expert_score_mean"])
     random_score = random_score_of(env, demos)  # measured by rollouts when the metadata lacks it

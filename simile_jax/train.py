@@ -3,13 +3,22 @@
 `make_trainer(config, env, demos)` returns pure functions over a `TrainState`:
 
 - `init(key) -> TrainState`
-- `iteration(state) -> (state, metrics)`: one whole IRL / GAIL / RL iteration, one XLA program.
-- `run(state, num_evals) -> (state, metrics)`: `num_evals` blocks of `config.eval_every`
-  iterations (a `lax.scan` of scans), each block followed by an evaluation of the policy on the
-  true reward. Hosts call it in chunks to log, draw progress and checkpoint in between.
+- `iteration(state, expert=None) -> (state, metrics)`: one whole IRL / GAIL / RL iteration, one
+  XLA program.
+- `run(state, num_evals, expert=None) -> (state, metrics)`: `num_evals` blocks of
+  `config.eval_every` iterations (a `lax.scan` of scans), each block followed by an evaluation of
+  the policy on the true reward. Hosts call it in chunks to log, draw progress and checkpoint in
+  between.
 
-`make_train(config, env, demos)` wraps them as one pure `train(key) -> (state, metrics)`, so
-`jax.jit(jax.vmap(train))(keys)` runs many seeds in one program.
+`expert` is the demonstrations as the classifier reads them (`trainer.expert`, an `ExpertData`;
+None for method "rl"). Left out, the functions use `trainer.expert` as closed-over constants, which
+XLA embeds in every compiled program; pass it as an argument under `jit` (`vmap` it with
+`in_axes=None`) and the program holds only its shapes, so it does not grow with the number of
+demonstrations (`benchmarks/demo_constants.py`). Both give the same results.
+
+`make_train(config, env, demos)` wraps them as one pure `train(key, expert=None) -> (state,
+metrics)`, so `jax.jit(jax.vmap(train, in_axes=(0, None)))(keys, train.expert)` runs many seeds in
+one program.
 
 Devices (`docs/devices.md`): with `mesh=make_mesh(devices)`, both shard the env batch B of the
 rollout state over the mesh's `"envs"` axis (`with_sharding_constraint`; the program is the same
@@ -172,12 +181,14 @@ def expert_data(demos, window: int) -> ExpertData:
 
 
 class Trainer(flax.struct.PyTreeNode):
-    """Pure functions of a run (see the module docstring). Static: hashable closures."""
+    """Pure functions of a run (see the module docstring), static hashable closures, and the
+    demonstrations they read (`expert`, an array leaf)."""
 
     init: Any = flax.struct.field(pytree_node=False)
     iteration: Any = flax.struct.field(pytree_node=False)
     run: Any = flax.struct.field(pytree_node=False)
     evaluate: Any = flax.struct.field(pytree_node=False)
+    expert: ExpertData | None = None  # the demonstrations `iteration` and `run` read (None for "rl")
 
 
 ENV_AXIS = "envs"  # the mesh axis the env batch B is sharded over
@@ -281,10 +292,10 @@ def make_trainer(config: TrainConfig, env, demos=None, mesh: jax.sharding.Mesh |
     dist = policy.distribution
 
     learner = None
-    expert = None
+    default_expert = None
     W = cfg.classifier_window or T
     if cfg.method != "rl":
-        expert = expert_data(demos, W)
+        default_expert = expert_data(demos, W)
         net = networks.make_classifier(cfg.classifier, env.observation_size, env.action_size, env.discrete,
                                        cfg.hidden_size, cfg.lstm_unroll)
         if cfg.method == "gail":
@@ -312,14 +323,15 @@ def make_trainer(config: TrainConfig, env, demos=None, mesh: jax.sharding.Mesh |
             iteration=jnp.zeros((), jnp.int32),
         )
 
-    def learned_reward(state, traj, key):
+    def learned_reward(state, traj, key, expert):
         policy_batch = policy_windows((traj.obs - expert.obs_mean) / expert.obs_std, traj.action, traj.reset, W)
         expert_batch = classifier.sample_expert_windows(key, expert.obs, expert.actions, expert.lengths, W,
                                                         B * (T // W))
         classifier_state, metrics = learner.update(state.classifier_state, expert_batch, policy_batch)
         return classifier_state, steps_of(learner.reward(classifier_state, policy_batch), T), metrics
 
-    def iteration(state: TrainState):
+    def iteration(state: TrainState, expert: ExpertData | None = None):
+        expert = default_expert if expert is None else expert
         key, key_rollout, key_expert, key_value = jax.random.split(state.key, 4)
         stats = state.obs_stats
         start_state = constrain(state.rollout_state)
@@ -333,7 +345,7 @@ def make_trainer(config: TrainConfig, env, demos=None, mesh: jax.sharding.Mesh |
             classifier_state, reward = (), traj.true_reward
         else:
             with jax.named_scope("classifier"):
-                classifier_state, reward, cmetrics = learned_reward(state, traj, key_expert)
+                classifier_state, reward, cmetrics = learned_reward(state, traj, key_expert, expert)
             metrics.update({f"classifier/{k}": v for k, v in cmetrics.items()})
 
         with jax.named_scope("advantages"):
@@ -417,9 +429,9 @@ def make_trainer(config: TrainConfig, env, demos=None, mesh: jax.sharding.Mesh |
         """True returns [num_episodes] of the current policy, one episode per fresh env."""
         return rollout.evaluate(env, policy, state.policy_params, state.obs_stats, key, num_episodes)
 
-    def run(state: TrainState, num_evals: int):
+    def run(state: TrainState, num_evals: int, expert: ExpertData | None = None):
         def block(state, _):
-            state, metrics = jax.lax.scan(lambda s, _: iteration(s), state, None, cfg.eval_every)
+            state, metrics = jax.lax.scan(lambda s, _: iteration(s, expert), state, None, cfg.eval_every)
             key_eval, key = jax.random.split(state.key)
             returns = evaluate(state.replace(key=key), key_eval)
             state = state.replace(key=key)
@@ -431,7 +443,7 @@ def make_trainer(config: TrainConfig, env, demos=None, mesh: jax.sharding.Mesh |
         metrics = jax.tree.map(lambda x: x.reshape((num_evals * cfg.eval_every,) + x.shape[2:]), metrics)
         return state, {"train": metrics, "eval": evals}
 
-    return Trainer(init=init, iteration=iteration, run=run, evaluate=evaluate)
+    return Trainer(init=init, iteration=iteration, run=run, evaluate=evaluate, expert=default_expert)
 
 
 def windows_of(x: jax.Array, window: int) -> jax.Array:
@@ -498,7 +510,9 @@ def iterations_to_fraction(eval_return, eval_iteration, fraction, expert_score, 
 
 
 def make_train(config: TrainConfig, env, demos=None, mesh: jax.sharding.Mesh | None = None):
-    """A pure `train(key) -> (TrainState, metrics)` running `config.num_iterations` iterations.
+    """A pure `train(key, expert=None) -> (TrainState, metrics)` running `config.num_iterations`
+    iterations; `expert` as in `make_trainer` (the returned function's `.expert` attribute holds
+    the trainer's, to pass as an argument under `jit`).
 
     `mesh`: shard the env batch over its devices (see `make_trainer`, `docs/devices.md`).
 
@@ -508,8 +522,8 @@ def make_train(config: TrainConfig, env, demos=None, mesh: jax.sharding.Mesh | N
     """
     trainer = make_trainer(config, env, demos, mesh)
 
-    def train(key):
-        state, metrics = trainer.run(trainer.init(key), config.num_iterations // config.eval_every)
+    def train(key, expert: ExpertData | None = None):
+        state, metrics = trainer.run(trainer.init(key), config.num_iterations // config.eval_every, expert)
         evals = metrics["eval"]
         metrics["convergence"] = {
             f"iterations_to_{int(f * 100)}": iterations_to_fraction(
@@ -518,4 +532,5 @@ def make_train(config: TrainConfig, env, demos=None, mesh: jax.sharding.Mesh | N
         }
         return state, metrics
 
+    train.expert = trainer.expert
     return train

@@ -40,7 +40,7 @@ class Fitted:
         self.config = config
         self.train_demos, self.test_demos = train_demos, test_demos
         self.policy, train = bc.make_bc(config, env, train_demos, test_demos)
-        (self.params, self.stats), self.metrics = jax.jit(train)(jax.random.key(seed))
+        (self.params, self.stats), self.metrics = jax.jit(train)(jax.random.key(seed), train.data)
         self.init_params = self.policy.init(jax.random.split(jax.random.key(seed), 3)[0])  # train's key_init
         policy = self.policy
 

@@ -73,13 +73,38 @@ def test_vmapped_seeds_equal_separate_runs(env, demos, switches):
     config = small_config(**switches)
     train_fn = train.make_train(config, env, demos if switches["method"] != "rl" else None)
     keys = jax.random.split(jax.random.key(42), 4)
-    batched, _ = jax.jit(jax.vmap(train_fn))(keys)
+    # the batched run takes the demonstrations as an argument, the separate ones close over them
+    batched, _ = jax.jit(jax.vmap(train_fn, in_axes=(0, None)))(keys, train_fn.expert)
     single = jax.jit(train_fn)
     for i in range(len(keys)):
         alone, _ = single(keys[i])
         for a, b in zip(jax.tree.leaves(alone.policy_params), jax.tree.leaves(batched.policy_params), strict=True):
             a, b = np.asarray(a, np.float64), np.asarray(b[i], np.float64)
             assert np.linalg.norm(b - a) <= 1e-4 * np.linalg.norm(a) + 1e-7, "seed differs from its separate run"
+
+
+def tiled(demos, tile: int):
+    """`demos` repeated `tile` times along the trajectory axis."""
+    return data.Demos(*(np.concatenate([np.asarray(x)] * tile) for x in
+                        (demos.obs, demos.actions, demos.mask, demos.lengths, demos.returns)), demos.metadata)
+
+
+def test_demonstrations_passed_as_an_argument_are_not_in_the_program(env, demos):
+    """With `expert` passed, the program's text does not grow with K (closed over, it does: XLA
+    embeds them as constants), and it computes bitwise what the closed-over program computes."""
+    config = small_config(**SIMILE)
+    trainer, big = train.make_trainer(config, env, demos), train.make_trainer(config, env, tiled(demos, 40))
+    state = jax.jit(trainer.init)(jax.random.key(3))
+
+    def text(t, *expert):
+        return jax.jit(t.iteration).lower(state, *expert).as_text()
+
+    assert len(text(big, big.expert)) - len(text(trainer, trainer.expert)) < 1000  # the shapes' digits only
+    assert len(text(big)) > len(text(trainer)) + 40 * demos.obs.size  # the closed-over demos, in text
+    closed, passed = jax.jit(trainer.iteration)(state), jax.jit(trainer.iteration)(state, trainer.expert)
+    for a, b in zip(jax.tree.leaves(closed), jax.tree.leaves(passed), strict=True):
+        if not jax.dtypes.issubdtype(a.dtype, jax.dtypes.prng_key):
+            np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
 
 
 def test_hyperparameters_are_traced_leaves(env, demos):
