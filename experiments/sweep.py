@@ -93,12 +93,14 @@ def main(argv=None):
     values = jnp.repeat(jnp.asarray(args.values, jnp.float32), args.seeds)  # [V*S]
     keys = jnp.tile(jax.random.split(jax.random.key(args.seed), args.seeds), len(args.values))  # seed i: same key
     init = jax.jit(jax.vmap(lambda k, v: trainer_for(v).init(k)))
-    run = jax.jit(jax.vmap(lambda s, v: trainer_for(v).run(s, 1)))
+    # the demonstrations (the same for every value: only float leaves are swept) an argument of the program
+    expert = trainer_for(args.values[0]).expert
+    run = jax.jit(jax.vmap(lambda s, v, e: trainer_for(v).run(s, 1, e), in_axes=(0, 0, None)))
     state = init(keys, values)
     curves, iterations, train_chunks = [], [], []
     start = time.time()
     for _ in range(config.num_iterations // config.eval_every):
-        state, metrics = run(state, values)
+        state, metrics = run(state, values, expert)
         ev = jax.device_get(metrics["eval"])
         train_chunks.append(jax.device_get(metrics["train"]))
         curves.append(np.asarray(ev["eval/return_mean"])[:, -1])
