@@ -38,15 +38,6 @@ from benchmarks.common import command_line, device_slug, median_seconds, write_r
 from simile_jax import assets, data, envs, runner, train  # noqa: E402
 
 
-def tiled(demos: data.Demos, tile: int) -> data.Demos:
-    """`demos` repeated `tile` times along the trajectory axis (K x tile trajectories)."""
-    def rep(x):
-        return np.concatenate([np.asarray(x)] * tile, axis=0)
-
-    return data.Demos(obs=rep(demos.obs), actions=rep(demos.actions), mask=rep(demos.mask),
-                      lengths=rep(demos.lengths), returns=rep(demos.returns), metadata=demos.metadata)
-
-
 def measure(trainer, state, mode: str, repeats: int) -> tuple[dict, object]:
     """Builds, compiles and times one chunk's program in `mode`; returns the row and its output."""
     expert = trainer.expert
@@ -95,7 +86,7 @@ def main(argv=None) -> None:
     rows = []
     for method in args.methods:
         for tile in args.tiles:
-            demos = tiled(shipped, tile)
+            demos = shipped.take(np.tile(np.arange(shipped.num_trajectories), tile))  # K x tile
             config = runner.config_for(args.task, method, env, demos, num_envs=args.num_envs,
                                        rollout_length=args.rollout_length, eval_every=1, num_iterations=1,
                                        eval_episodes=4)

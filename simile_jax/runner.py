@@ -173,13 +173,9 @@ def run_training(config: train.TrainConfig, env, demos, seeds: int, seed: int = 
     replicated = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec())
     init = jax.jit(jax.vmap(trainer.init), in_shardings=replicated, out_shardings=shardings)
     # the demonstrations are an argument, not constants of the program (see train.py)
-    run_chunk = jax.jit(jax.vmap(lambda s, e: trainer.run(s, chunk_evals, e), in_axes=(0, None)),
-                        in_shardings=(shardings, replicated), out_shardings=(shardings, replicated))
+    run = jax.jit(jax.vmap(lambda s, e: trainer.run(s, chunk_evals, e), in_axes=(0, None)),
+                  in_shardings=(shardings, replicated), out_shardings=(shardings, replicated))
     expert = jax.device_put(trainer.expert, replicated)
-
-    def run(state):
-        return run_chunk(state, expert)
-
     info = run_info(config, env, demos, seeds, seed, chunk_iterations)
     ckpt = None
     if checkpoint_dir is not None and jax.process_count() > 1:
@@ -212,7 +208,7 @@ def run_training(config: train.TrainConfig, env, demos, seeds: int, seed: int = 
         start = time.time()
         for c in range(done // chunk_iterations, config.num_iterations // chunk_iterations):
             t0 = time.time()
-            state, metrics = run(state)
+            state, metrics = run(state, expert)
             metrics = jax.device_get(metrics)
             chunks.append(metrics)
             done = (c + 1) * chunk_iterations

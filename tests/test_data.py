@@ -523,12 +523,13 @@ def test_from_gymnasium_rejects_bad_policies_and_spaces():
                          ids=lambda p: p.name)
 def test_committed_mujoco_demos_load_and_match_their_task(path):
     """Every file of experiments/demos validates as its task's (the file's stem names it): the
-    paper's K trajectories (25; humanoid 240, a file too large to commit that `simile-jax demos`
-    makes there) whose mean return is the recorded expert score, from a task with a shipped expert."""
-    from simile_jax import assets
+    paper's K trajectories (`methods.TASK_DEFAULTS`: 25; humanoid 240, a file too large to commit
+    that `simile-jax demos` makes there) whose mean return is the recorded expert score, from a task
+    with a shipped expert."""
+    from simile_jax import assets, methods
 
     task = path.stem
     demos = data.load_demos(path, task=task)
-    assert demos.obs.shape[0] == (240 if task == "humanoid" else 25)
+    assert demos.obs.shape[0] == methods.TASK_DEFAULTS[task].num_trajectories
     assert demos.metadata["expert_score_mean"] == pytest.approx(float(np.mean(demos.returns)), rel=1e-5)
     assert (assets.expert_path(task.removesuffix("-po")) / "policy.json").exists()

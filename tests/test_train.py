@@ -83,17 +83,12 @@ def test_vmapped_seeds_equal_separate_runs(env, demos, switches):
             assert np.linalg.norm(b - a) <= 1e-4 * np.linalg.norm(a) + 1e-7, "seed differs from its separate run"
 
 
-def tiled(demos, tile: int):
-    """`demos` repeated `tile` times along the trajectory axis."""
-    return data.Demos(*(np.concatenate([np.asarray(x)] * tile) for x in
-                        (demos.obs, demos.actions, demos.mask, demos.lengths, demos.returns)), demos.metadata)
-
-
 def test_demonstrations_passed_as_an_argument_are_not_in_the_program(env, demos):
     """With `expert` passed, the program's text does not grow with K (closed over, it does: XLA
     embeds them as constants), and it computes bitwise what the closed-over program computes."""
     config = small_config(**SIMILE)
-    trainer, big = train.make_trainer(config, env, demos), train.make_trainer(config, env, tiled(demos, 40))
+    tiled = demos.take(np.tile(np.arange(demos.num_trajectories), 40))  # K x 40 trajectories
+    trainer, big = train.make_trainer(config, env, demos), train.make_trainer(config, env, tiled)
     state = jax.jit(trainer.init)(jax.random.key(3))
 
     def text(t, *expert):
