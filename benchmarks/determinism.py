@@ -34,11 +34,11 @@ def worker(args) -> dict:
     import jax
     import numpy as np
 
-    from benchmarks.train_throughput import RL_METHODS, random_demos
+    from benchmarks.train_throughput import random_demos
     from simile_jax import envs, methods, train
 
     env = envs.make(args.task)
-    switches = RL_METHODS.get(args.method) or methods.method_switches(args.method)
+    switches = methods.method_switches(args.method)
     config = train.TrainConfig(num_envs=args.num_envs, rollout_length=args.rollout_length,
                                num_iterations=args.iterations, eval_every=args.iterations, **switches)
     trainer = train.make_trainer(config, env, random_demos(env) if switches["method"] != "rl" else None)

@@ -108,19 +108,15 @@ def unattributed_names(trace_events, stages: dict[str, str], top: int = 10) -> l
 def profile(method: str, fisher_fraction: float, args) -> dict:
     import jax
 
-    from benchmarks.train_throughput import RL_METHODS
-    from simile_jax import assets, data, envs, runner, train
+    from simile_jax import assets, data, envs, methods, runner, train
 
     env = envs.make(args.task)
-    rl = RL_METHODS.get(method)  # TRPO on the true reward: "rl" (MLP policy) or "rl+lstm"
     demos = None
-    if rl is None:
+    if method not in methods.RL_SWITCHES:  # TRPO on the true reward ("rl", "rl+lstm") needs none
         path = args.demos or assets.demos_path(args.task)
         demos, _ = data.train_test_split(data.load_demos(path, task=env))
-    config = runner.config_for(args.task, "gail" if rl else method, env, demos, num_envs=args.num_envs,
+    config = runner.config_for(args.task, method, env, demos, num_envs=args.num_envs,
                                rollout_length=args.rollout_length, fisher_fraction=fisher_fraction)
-    if rl:
-        config = config.replace(**rl)
     trainer = train.make_trainer(config, env, demos)
     state = jax.jit(trainer.init)(jax.random.key(0))
     n = args.iterations

@@ -32,12 +32,9 @@ import jax  # noqa: E402
 from benchmarks.common import chunk_setting, command_line, device_slug, median_seconds, write_results  # noqa: E402
 from simile_jax import envs, expert, methods, networks, normalizer, train  # noqa: E402
 
-# TRPO on the true reward, MLP or LSTM policy: the policy's cost alone, without a classifier.
-RL_METHODS = {"rl": dict(method="rl"), "rl+lstm": dict(method="rl", policy="lstm")}
-
 
 def uses_lstm(method: str) -> bool:
-    switches = RL_METHODS.get(method) or methods.method_switches(method)
+    switches = methods.method_switches(method)
     return "lstm" in (switches.get("policy"), switches.get("classifier"))
 
 
@@ -57,7 +54,7 @@ def bench(env, demos, method: str, num_envs: int, rollout_length: int, iteration
           hidden_size: int, devices: int | None = None, lstm_unroll: int = 1, **config_changes) -> dict:
     """Times `iterations` training iterations of `method`, `repeats` times after a warm-up; any other
     `TrainConfig` field may be set through `config_changes`."""
-    switches = RL_METHODS.get(method) or methods.method_switches(method)
+    switches = methods.method_switches(method)
     config = train.TrainConfig(num_envs=num_envs, rollout_length=rollout_length, num_iterations=iterations,
                                eval_every=iterations, hidden_size=hidden_size, lstm_unroll=lstm_unroll,
                                **switches, **config_changes)

@@ -8,7 +8,9 @@ entropy and reward coefficients, the policy's initial log-std) are array leaves,
 all values x seeds as one XLA program, in chunks of one evaluation block with a log line between
 chunks. Everything else is the task's default (`methods.TASK_DEFAULTS`), as in `simile-jax
 compare`, unless fixed for the whole sweep by `--set FIELD=VALUE` (static fields too, such as
-`classifier_steps=1`); the MuJoCo tasks need `--demos FILE`. Writes `sweep.json`: per value, the
+`classifier_steps=1`); the MuJoCo tasks need `--demos FILE`. `--method rl` or `rl+lstm` sweeps TRPO on the true reward
+(MLP or LSTM policy, no classifier; the demonstrations give only the expert score that scores are
+normalised by), to tell a policy-side setting's effect apart from imitation. Writes `sweep.json`: per value, the
 final true return and normalised score over seeds, the iterations to 90% and 95% of the expert,
 and the evaluation curve; and `metrics.csv`: the training metrics of every value, seed and
 iteration (as `simile-jax train` writes them, with a `value` column).
@@ -30,7 +32,7 @@ import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
-from simile_jax import assets, data, envs, runner, train  # noqa: E402
+from simile_jax import assets, data, envs, methods, runner, train  # noqa: E402
 
 TRACED = ("gamma", "gae_lambda", "max_kl", "cg_damping", "entropy_coef", "value_lr", "classifier_lr",
           "classifier_weight_decay", "r_max", "init_log_std")
@@ -62,7 +64,10 @@ def main(argv=None):
     parser.add_argument("--eval-every", type=int, default=None, help="iterations between evaluations")
     parser.add_argument("--set", nargs="+", default=[], metavar="FIELD=VALUE",
                         help="other TrainConfig fields held fixed for the whole sweep, e.g. classifier_steps=1")
-    parser.add_argument("--method", default="gail+simile")
+    parser.add_argument("--method", default="gail+simile",
+                        choices=tuple(methods.METHOD_SWITCHES) + tuple(methods.RL_SWITCHES),
+                        help="a method of simile-jax train (gail+simile, irl, ...), or rl / rl+lstm: TRPO on the true "
+                        "reward")
     parser.add_argument("--param", required=True, choices=TRACED)
     parser.add_argument("--values", nargs="+", type=float, required=True)
     parser.add_argument("--seeds", type=int, default=3)
@@ -76,8 +81,8 @@ def main(argv=None):
         parser.error(f"--demos FILE is needed for {args.task}: only the classic tasks ship demonstrations "
                      "(make them with `simile-jax demos`)")
     fixed = _parse_fixed(parser, args.set)
-    own_flags = {"num_iterations": "--num-iterations", "num_envs": "--num-envs", "eval_every": "--eval-every",
-                 args.param: "--param/--values"}
+    own_flags = {"method": "--method", "num_iterations": "--num-iterations", "num_envs": "--num-envs",
+                 "eval_every": "--eval-every", args.param: "--param/--values"}
     for name in sorted(set(fixed) & set(own_flags)):
         parser.error(f"--set {name}=...: {name} has its own option; use {own_flags[name]}")
     out = runner.prepare_output(args.out, args.overwrite)

@@ -27,6 +27,12 @@ METHOD_SWITCHES: dict[str, dict] = {
     "irl+simile-unweighted": dict(method="irl", policy="lstm", classifier="lstm", fusion="adaboost",
                                   fusion_reward="uniform"),
 }
+# TRPO on the true reward, MLP or LSTM policy (experts; the policy's learning or cost alone, without
+# a classifier): for sweeps and benchmarks, not imitation methods, so not in METHOD_NAMES
+RL_SWITCHES: dict[str, dict] = {
+    "rl": dict(method="rl", policy="mlp", classifier="mlp", fusion="none"),
+    "rl+lstm": dict(method="rl", policy="lstm", classifier="mlp", fusion="none"),
+}
 TABLE1_METHODS = ("bc", "irl", "irl+simile", "gail", "gail+simile")
 METHOD_NAMES = ("bc", "bc+simile") + tuple(METHOD_SWITCHES)
 
@@ -69,7 +75,9 @@ TASK_DEFAULTS.update({f"{name}-po": TASK_DEFAULTS[name]
 
 
 def method_switches(name: str) -> dict:
-    """The TrainConfig switches of method `name`; ValueError listing the valid names otherwise."""
-    if name not in METHOD_SWITCHES:
-        raise ValueError(f"unknown method {name!r}; expected one of {', '.join(METHOD_NAMES)}")
-    return dict(METHOD_SWITCHES[name])
+    """The TrainConfig switches of method `name` (an imitation method or one of `RL_SWITCHES`);
+    ValueError listing the valid names otherwise."""
+    switches = METHOD_SWITCHES.get(name) or RL_SWITCHES.get(name)
+    if switches is None:
+        raise ValueError(f"unknown method {name!r}; expected one of {', '.join(METHOD_NAMES + tuple(RL_SWITCHES))}")
+    return dict(switches)

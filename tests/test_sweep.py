@@ -52,9 +52,25 @@ def test_set_fixes_other_fields_and_refuses_unknown_ones(tmp_path, capsys):
     for bad, message in (("classifier_step=1", "expected FIELD=VALUE"), ("classifier_steps", "expected FIELD=VALUE"),
                          ("classifier_steps=one", "'one' is not a int"),
                          ("num_envs=8", "num_envs has its own option; use --num-envs"),
+                         ("method=rl", "method has its own option; use --method"),
                          ("classifier_lr=1e-2", "classifier_lr has its own option; use --param/--values")):
         with pytest.raises(SystemExit):
             sweep.main(["--task", "cartpole", "--param", "classifier_lr", "--values", "1e-4", "--set", bad,
                         "--out", str(tmp_path / "s")])
         assert message in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        sweep.main(["--task", "cartpole", "--method", "bc", "--param", "classifier_lr", "--values", "1e-4",
+                    "--out", str(tmp_path / "s")])
+    assert "invalid choice: 'bc'" in capsys.readouterr().err
     assert not (tmp_path / "s").exists()
+
+
+def test_an_rl_sweep_trains_on_the_true_reward(tmp_path):
+    out = tmp_path / "s"
+    sweep.main(["--task", "cartpole", "--method", "rl+lstm", "--param", "cg_damping", "--values", "0.1", "0.01",
+                "--seeds", "1", "--num-envs", "4", "--num-iterations", "2", "--eval-every", "2", "--out", str(out)])
+    summary = json.loads((out / "sweep.json").read_text())
+    assert summary["config"]["method"] == "rl" and summary["config"]["policy"] == "lstm"
+    with open(out / "metrics.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == 4 and "classifier/loss" not in rows[0]  # no classifier was trained
