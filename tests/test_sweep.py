@@ -74,3 +74,28 @@ def test_an_rl_sweep_trains_on_the_true_reward(tmp_path):
     with open(out / "metrics.csv") as f:
         rows = list(csv.DictReader(f))
     assert len(rows) == 4 and "classifier/loss" not in rows[0]  # no classifier was trained
+
+
+def test_the_lstm_without_its_previous_action_is_a_different_policy(tmp_path, capsys):
+    from experiments import lstm_without_prev_action
+    from simile_jax import networks
+
+    args = ["--task", "cartpole", "--method", "rl+lstm", "--param", "cg_damping", "--values", "0.1", "--seeds", "1",
+            "--num-envs", "4", "--num-iterations", "2", "--eval-every", "2"]
+    encode = networks.encode_action
+    sweep.main(args + ["--out", str(tmp_path / "with")])
+    lstm_without_prev_action.main(args + ["--out", str(tmp_path / "without")])
+    assert networks.encode_action is encode  # restored
+
+    def entropies(name):
+        with open(tmp_path / name / "metrics.csv") as f:
+            return [r["entropy"] for r in csv.DictReader(f)]
+
+    # the same keys, so the runs differ only where the LSTM reads a_{t-1}: from the first rollout on
+    assert len(entropies("with")) == len(entropies("without")) == 2
+    assert entropies("with")[0] != entropies("without")[0]
+    with pytest.raises(SystemExit) as exc:
+        lstm_without_prev_action.main(["--task", "cartpole", "--method", "gail+simile", "--param", "cg_damping",
+                                       "--values", "0.1", "--out", str(tmp_path / "refused")])
+    assert "pass --method rl+lstm" in str(exc.value)
+    assert not (tmp_path / "refused").exists()
