@@ -8,12 +8,13 @@ entropy and reward coefficients, the policy's initial log-std) are array leaves,
 all values x seeds as one XLA program, in chunks of one evaluation block with a log line between
 chunks. Everything else is the task's default (`methods.TASK_DEFAULTS`), as in `simile-jax
 compare`, unless fixed for the whole sweep by `--set FIELD=VALUE` (static fields too, such as
-`classifier_steps=1`); the MuJoCo tasks need `--demos FILE`. `--method rl` or `rl+lstm` sweeps TRPO on the true reward
-(MLP or LSTM policy, no classifier; the demonstrations give only the expert score that scores are
-normalised by), to tell a policy-side setting's effect apart from imitation. Writes `sweep.json`: per value, the
-final true return and normalised score over seeds, the iterations to 90% and 95% of the expert,
-and the evaluation curve; and `metrics.csv`: the training metrics of every value, seed and
-iteration (as `simile-jax train` writes them, with a `value` column).
+`classifier_steps=1`); the MuJoCo tasks need `--demos FILE`. `--method rl` or `rl+lstm` sweeps
+TRPO on the true reward (MLP or LSTM policy, no classifier; the demonstrations give only the
+expert score that scores are normalised by), to tell a policy-side setting's effect apart from
+imitation. Writes `sweep.json`: per value, the final true return and normalised score over
+seeds, the iterations to 90% and 95% of the expert, and the evaluation curve; and `metrics.csv`:
+the training metrics of every value, seed and iteration (as `simile-jax train` writes them, with a
+`value` column).
 """
 
 from __future__ import annotations
