@@ -27,7 +27,7 @@ from simile_jax import networks  # noqa: E402
 
 def main(argv=None):
     argv = sys.argv[1:] if argv is None else list(argv)
-    if "--method" not in argv or argv[argv.index("--method") + 1] != "rl+lstm":
+    if "--method" not in argv or argv[argv.index("--method") + 1:][:1] != ["rl+lstm"]:
         sys.exit("lstm_without_prev_action.py: pass --method rl+lstm (TRPO on the true reward, LSTM policy)")
     encode = networks.encode_action
     networks.encode_action = lambda action, size, discrete: jnp.zeros_like(encode(action, size, discrete))

@@ -76,7 +76,7 @@ def test_an_rl_sweep_trains_on_the_true_reward(tmp_path):
     assert len(rows) == 4 and "classifier/loss" not in rows[0]  # no classifier was trained
 
 
-def test_the_lstm_without_its_previous_action_is_a_different_policy(tmp_path, capsys):
+def test_the_lstm_without_its_previous_action_is_a_different_policy(tmp_path):
     from experiments import lstm_without_prev_action
     from simile_jax import networks
 
@@ -97,5 +97,8 @@ def test_the_lstm_without_its_previous_action_is_a_different_policy(tmp_path, ca
     with pytest.raises(SystemExit) as exc:
         lstm_without_prev_action.main(["--task", "cartpole", "--method", "gail+simile", "--param", "cg_damping",
                                        "--values", "0.1", "--out", str(tmp_path / "refused")])
+    assert "pass --method rl+lstm" in str(exc.value)
+    with pytest.raises(SystemExit) as exc:  # --method last, with no value
+        lstm_without_prev_action.main(["--task", "cartpole", "--out", str(tmp_path / "refused"), "--method"])
     assert "pass --method rl+lstm" in str(exc.value)
     assert not (tmp_path / "refused").exists()
