@@ -74,10 +74,13 @@ P)  # issue 3: the LSTM's extra time on ant, stage by stage, from a GPU trace (p
     run 290 python3 benchmarks/profile_iteration.py --task ant --methods rl rl+lstm --num-envs 16384 \
         --fisher-fractions 0.1 --iterations 1 --calls 2 --out "$OUT/profile_iteration_h100_ant_16k.json"
     ;;
-H)  # issue 6: our side of the Hopper comparison with imitation, on the H100 (demos carried in
-    # experiments/demos/hopper.npz). Capped at 150 training seconds per method; time to 90% or never.
+H)  # issue 6: our side of the Hopper comparison with imitation, on the GPU (demos carried in
+    # experiments/demos/hopper.npz), one method per command: bash gpu_batch.sh H [METHOD] (default
+    # gail+simile; gail ran on 2026-12-17). Capped at 150 training seconds; time to 90% or never.
+    # On 2026-12-17 one method took ~350 s: 43 s compile, 150 s training, 158 s of evaluations every 10.
+    method=${2:-gail+simile}
     run 540 python3 benchmarks/vs_imitation.py --task hopper --demos experiments/demos/hopper.npz --sides ours \
-        --eval-every 10 --max-seconds 150 --verbose --out "$OUT/vs_imitation_hopper_h100.json"
+        --methods "$method" --eval-every 10 --max-seconds 150 --verbose --out "$OUT/vs_imitation_hopper_gpu_$method.json"
     ;;
 L)  # issue 5: the discriminator learning rate of GAIL+SIMILE on hopper with the GPU's batches
     # (experiments/results/hopper_classifier_lr_cpu had 64 envs): 2 rates x 3 seeds in one program,

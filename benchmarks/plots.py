@@ -45,10 +45,13 @@ def load_rows(results_dir: Path, device: str, since: str = "") -> tuple[list[dic
         files.append((str(data.get("date", "")), path, data))
     for _, path, data in sorted(files, key=lambda f: f[0]):  # oldest first: newer rows overwrite
         rows = data.get("results")
+        on_cpu = data["device"].get("platform") == "cpu"
         for row in rows if isinstance(rows, list) else []:
             if not isinstance(row, dict) or "task" not in row:
                 continue
             row = dict(row, source=path.name)
+            if not on_cpu:  # the env's CPU group size is recorded on the GPU too, where it does nothing
+                row["cpu_batch_chunk"] = None
             if path.name.startswith("env_throughput") and "steps_per_s" in row:
                 key = (row["task"], row["variant"], row["batch_size"], row.get("cpu_batch_chunk"))
                 env[key] = row

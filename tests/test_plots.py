@@ -32,6 +32,10 @@ def test_rows_of_the_device_newest_file_first_and_only_at_the_defaults(tmp_path)
     write(tmp_path, "train_throughput_h100.json", "2026-12-14T00:00",
           [train_row(4096, 1.0), train_row(16384, 2.0), train_row(16384, 5.0, devices=1),
            train_row(16384, 3.0, fisher_fraction=0.1), train_row(16384, 4.0, rollout_length=25)])
+    write(tmp_path, "train_throughput_h100_chunk.json", "2026-12-14T00:00",
+          [train_row(16384, 6.0, hidden_size=50, cpu_batch_chunk=64)])
+    write(tmp_path, "train_throughput_cpu.json", "2026-12-14T00:00",
+          [train_row(64, 7.0, hidden_size=50, cpu_batch_chunk=64)], device={"platform": "cpu", "kind": "cpu"})
     env_rows, train_rows = plots.load_rows(tmp_path, "H100")
     lines = plots.lines_by_num_envs(env_rows, train_rows)["hopper"]
     assert [p[:2] for p in lines["env (raw)"]] == [(4096, 3.0), (16384, 2.0)]  # 4096 from the newer file
@@ -39,6 +43,11 @@ def test_rows_of_the_device_newest_file_first_and_only_at_the_defaults(tmp_path)
     assert {p[2] for p in lines["train: rl"]} == {"train_throughput_h100.json"}
     by_length = plots.lines_by("rollout_length", train_rows)
     assert [p[:2] for p in by_length["hopper rl, 16384 envs"]] == [(25, 4.0), (50, 2.0)]
+    # the CPU-only group size of a GPU row does not keep it from the figures
+    by_width = plots.lines_by("hidden_size", train_rows)
+    assert [p[:2] for p in by_width["hopper rl, 16384 envs"]] == [(50, 6.0), (100, 2.0)]
+    _, cpu_rows = plots.load_rows(tmp_path, "cpu")
+    assert plots.lines_by("hidden_size", cpu_rows) == {}  # on the CPU the group size counts
     env_rows, _ = plots.load_rows(tmp_path, "H100", since="2026-12-14")
     assert [r["batch_size"] for r in env_rows] == [4096]
     env_rows, _ = plots.load_rows(tmp_path, "cpu")
