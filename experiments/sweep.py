@@ -66,7 +66,7 @@ def main(argv=None):
     parser.add_argument("--set", nargs="+", default=[], metavar="FIELD=VALUE",
                         help="other TrainConfig fields held fixed for the whole sweep, e.g. classifier_steps=1")
     parser.add_argument("--method", default="gail+simile",
-                        choices=tuple(methods.METHOD_SWITCHES) + tuple(methods.RL_SWITCHES),
+                        choices=methods.SWITCHED_METHOD_NAMES,
                         help="a method of simile-jax train (gail+simile, irl, ...), or rl / rl+lstm: TRPO on the true "
                         "reward")
     parser.add_argument("--param", required=True, choices=TRACED)

@@ -35,6 +35,9 @@ RL_SWITCHES: dict[str, dict] = {
 }
 TABLE1_METHODS = ("bc", "irl", "irl+simile", "gail", "gail+simile")
 METHOD_NAMES = ("bc", "bc+simile") + tuple(METHOD_SWITCHES)
+# the names `method_switches` knows: the imitation methods trained by TRPO (BC has no TrainConfig
+# switches) and TRPO on the true reward
+SWITCHED_METHOD_NAMES = tuple(METHOD_SWITCHES) + tuple(RL_SWITCHES)
 
 
 class TaskDefaults(NamedTuple):
@@ -79,5 +82,7 @@ def method_switches(name: str) -> dict:
     ValueError listing the valid names otherwise."""
     switches = METHOD_SWITCHES.get(name) or RL_SWITCHES.get(name)
     if switches is None:
-        raise ValueError(f"unknown method {name!r}; expected one of {', '.join(METHOD_NAMES + tuple(RL_SWITCHES))}")
+        what = (f"method {name!r} has no TrainConfig switches (BC is trained by simile_jax.bc)"
+                if name in METHOD_NAMES else f"unknown method {name!r}")
+        raise ValueError(f"{what}; expected one of {', '.join(SWITCHED_METHOD_NAMES)}")
     return dict(switches)

@@ -213,3 +213,14 @@ def test_ablation_table_has_a_row_per_part_and_refuses_a_grid_without_one():
     for family in report_mod.ABLATIONS.values():
         assert set(family) <= set(methods.METHOD_NAMES)
     assert methods.method_switches("irl+simile-unweighted")["fusion_reward"] == "uniform"
+
+
+def test_method_switches_names_only_the_methods_it_knows():
+    from simile_jax import methods
+
+    assert methods.method_switches("rl+lstm")["policy"] == "lstm"
+    for name, said in (("gial", "unknown method 'gial'"), ("bc", "method 'bc' has no TrainConfig switches")):
+        with pytest.raises(ValueError, match=said) as raised:
+            methods.method_switches(name)
+        expected = str(raised.value).split("expected one of ")[1].split(", ")
+        assert expected == list(methods.SWITCHED_METHOD_NAMES) and "bc" not in expected and "rl" in expected
