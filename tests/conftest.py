@@ -20,7 +20,8 @@ def pytest_configure(config):
     # empty at its start and removed at its end, compiles each distinct XLA program once: on the
     # 2-core CPU it took test_train, test_sharding, test_checkpoint and test_cli from 269 s to 222 s
     # and test_reproduce's four runs from 131 s to 35 s (benchmarks/NOTES.md). Tracing is not
-    # cached, so the tests that count traces still count them.
+    # cached, so the tests that count traces still count them. Under pytest-xdist each worker has a
+    # cache of its own, which is why README's command hands out whole files (`--dist loadfile`).
     import jax
 
     config._xla_cache_dir = tempfile.mkdtemp(prefix="simile-jax-tests-xla-")
