@@ -90,10 +90,11 @@ P)  # issue 3: the LSTM's extra time on ant, stage by stage, from a GPU trace (p
 H)  # issue 6: our side of the Hopper comparison with imitation, on the GPU (demos carried in
     # experiments/demos/hopper.npz), one method per command: bash gpu_batch.sh H [METHOD] (default
     # gail+simile; gail ran on 2026-12-17). Capped at 150 training seconds; time to 90% or never.
+    # ('+' becomes '-' in the file name: the device tool returns only names of letters, digits, . _ -)
     # On 2026-12-17 one method took ~350 s: 43 s compile, 150 s training, 158 s of evaluations every 10.
     method=${2:-gail+simile}
     run 540 python3 benchmarks/vs_imitation.py --task hopper --demos experiments/demos/hopper.npz --sides ours \
-        --methods "$method" --eval-every 10 --max-seconds 150 --verbose --out "$OUT/vs_imitation_hopper_gpu_$method.json"
+        --methods "$method" --eval-every 10 --max-seconds 150 --verbose --out "$OUT/vs_imitation_hopper_gpu_${method//+/-}.json"
     ;;
 L)  # issue 5: the discriminator learning rate of GAIL+SIMILE on hopper with the GPU's batches
     # (experiments/results/hopper_classifier_lr_cpu had 64 envs): 2 rates x 3 seeds in one program,
@@ -102,6 +103,19 @@ L)  # issue 5: the discriminator learning rate of GAIL+SIMILE on hopper with the
     run 560 python3 experiments/sweep.py --task hopper --demos experiments/demos/hopper.npz --method gail+simile \
         --param classifier_lr --values 1e-4 1e-3 --seeds 3 --num-envs 1024 --num-iterations 200 --eval-every 25 \
         --set classifier_steps="$steps" --out "$OUT/hopper_gail_simile_lr_steps$steps"
+    ;;
+R)  # issue 5: one (task, method) of the MuJoCo grid ([full] of experiments/table1.toml, 3 seeds vmapped
+    # in one program): bash gpu_batch.sh R TASK METHOD [SECONDS] (default hopper gail+simile 450).
+    # Stops after the evaluation block that passes SECONDS, checkpointed under /tmp/grid on the GPU
+    # machine; the same command on the same warm machine goes on from there (the checkpoints hold
+    # the MJX env states, 56 MiB at hopper's 3 x 4,096 envs: too large for $OUT). The results folder
+    # without checkpoints comes back as $OUT/grid_TASK_METHOD.tar ('+' as '-'). Humanoid's demonstrations
+    # (165 MB) are not in the repo: make experiments/demos/humanoid.npz there first (experiments/demos/README.md).
+    task=${2:-hopper}; method=${3:-gail+simile}; seconds=${4:-450}
+    run $((seconds + 120)) python3 -m simile_jax.cli reproduce --tasks "$task" --methods "$method" \
+        --demos-dir experiments/demos --out /tmp/grid --max-seconds "$seconds"
+    cp /tmp/run.log "/tmp/grid/reproduce_$(date +%H%M%S).log"
+    tar -cf "$OUT/grid_${task}_${method//+/-}.tar" -C /tmp --exclude checkpoints grid
     ;;
 E)  # issue 5: a MuJoCo expert by TRPO: bash gpu_batch.sh E TASK SECONDS [ENVS] [ROLLOUT].
     # Trains toward 5,000 iterations of ENVS (4,096) x ROLLOUT (20) steps and stops after the 100-iteration
