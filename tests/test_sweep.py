@@ -82,10 +82,10 @@ def test_the_lstm_without_its_previous_action_is_a_different_policy(tmp_path):
 
     args = ["--task", "cartpole", "--method", "rl+lstm", "--param", "cg_damping", "--values", "0.1", "--seeds", "1",
             "--num-envs", "4", "--num-iterations", "2", "--eval-every", "2"]
-    encode = networks.encode_action
+    encode, make_policy = networks.encode_action, networks.make_policy
     sweep.main(args + ["--out", str(tmp_path / "with")])
     lstm_without_prev_action.main(args + ["--out", str(tmp_path / "without")])
-    assert networks.encode_action is encode  # restored
+    assert networks.encode_action is encode and networks.make_policy is make_policy  # restored
 
     def entropies(name):
         with open(tmp_path / name / "metrics.csv") as f:
@@ -94,11 +94,34 @@ def test_the_lstm_without_its_previous_action_is_a_different_policy(tmp_path):
     # the same keys, so the runs differ only where the LSTM reads a_{t-1}: from the first rollout on
     assert len(entropies("with")) == len(entropies("without")) == 2
     assert entropies("with")[0] != entropies("without")[0]
-    with pytest.raises(SystemExit) as exc:
-        lstm_without_prev_action.main(["--task", "cartpole", "--method", "gail+simile", "--param", "cg_damping",
-                                       "--values", "0.1", "--out", str(tmp_path / "refused")])
-    assert "pass --method rl+lstm" in str(exc.value)
-    with pytest.raises(SystemExit) as exc:  # --method last, with no value
-        lstm_without_prev_action.main(["--task", "cartpole", "--out", str(tmp_path / "refused"), "--method"])
-    assert "pass --method rl+lstm" in str(exc.value)
+    for refused in (["--method", "gail"], ["--method", "rl"], ["--method"]):  # MLP policies; no value
+        with pytest.raises(SystemExit) as exc:
+            lstm_without_prev_action.main(["--task", "cartpole", "--param", "cg_damping", "--values", "0.1",
+                                           "--out", str(tmp_path / "refused"), *refused])
+        said = str(exc.value)
+        assert "pass --method with an LSTM policy:" in said and "rl+lstm" in said and "gail+simile," in said
     assert not (tmp_path / "refused").exists()
+
+
+def test_only_the_policy_loses_its_previous_action():
+    import jax
+    import jax.numpy as jnp
+
+    from experiments import lstm_without_prev_action
+    from simile_jax import networks
+
+    encode = networks.encode_action
+    lstm = networks.make_policy("lstm", 3, 2, False, hidden_size=8)
+    zeroed = lstm_without_prev_action.without_prev_action(lstm)
+    params = lstm.init(jax.random.PRNGKey(0))
+    carry, obs, reset = lstm.initial_carry(1), jnp.ones((1, 3)), jnp.array([False])
+
+    def mean(policy, prev_action):
+        return policy.step(params, carry, obs, jnp.asarray([prev_action]), reset)[1].mean
+
+    assert not jnp.allclose(mean(lstm, [0.5, -0.5]), mean(lstm, [0.0, 0.0]))  # the plain LSTM reads a_{t-1}
+    assert jnp.array_equal(mean(zeroed, [0.5, -0.5]), mean(lstm, [0.0, 0.0]))  # the zeroed one sees 0
+    assert networks.encode_action is encode  # what else encodes actions (the classifier) still sees them
+    allowed = lstm_without_prev_action.LSTM_POLICY_METHODS
+    assert {"rl+lstm", "gail+lstm-policy", "gail+simile", "irl+simile"} <= set(allowed)
+    assert not {"rl", "gail", "irl", "gail+lstm-classifier"} & set(allowed)
