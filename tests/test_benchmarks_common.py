@@ -29,3 +29,14 @@ def test_commit_without_git_comes_from_the_environment(monkeypatch):
     assert common.source_commit() == "abc123"
     monkeypatch.delenv("SIMILE_JAX_COMMIT")
     assert common.source_commit() is None
+
+
+def test_env_state_size_counts_the_bytes_of_a_vmapped_reset():
+    import jax
+
+    from benchmarks import env_state_size
+    from simile_jax import envs
+
+    env = envs.make("cartpole")
+    states = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(0), 5))
+    assert env_state_size.state_bytes("cartpole", 5) == sum(x.nbytes for x in jax.tree.leaves(states)) > 0
