@@ -64,18 +64,18 @@ G0) # G without the unrolled rows (when device time is short; ~300 s)
     run 360 $TT --tasks ant hopper --methods rl rl+lstm --num-envs 16384 --fisher-fraction 0.1 \
         --out "$OUT/train_16k_fisher01.json"
     ;;
-M4) # issue 3: the MJX tasks not yet measured, MLP and LSTM policies at 4K envs, Fisher on a tenth,
-    # one process (8 rows, ~30 s each after start-up), then their raw env limits at the same batch
-    run 420 $TT --tasks ant halfcheetah humanoid walker2d --methods rl rl+lstm --num-envs 4096 --fisher-fraction 0.1 \
-        --out "$OUT/train_mjx_4k.json"
-    run 170 python3 benchmarks/env_throughput.py --tasks ant halfcheetah humanoid walker2d --batch-sizes 4096 --raw \
-        --out "$OUT/env_throughput_mjx_4k.json"
+M)  # issue 3: MLP and LSTM policies (TRPO on the true reward) at 4K and 16K envs, Fisher on a tenth, for
+    # the MJX tasks given, in one process: bash gpu_batch.sh M TASK... (two tasks fill one command:
+    # 8 rows, ~140 s of start-up, then ~30-45 s a row). ant's pair at 16K is F0's.
+    shift; tasks="$*"
+    run 470 $TT --tasks $tasks --methods rl rl+lstm --num-envs 4096 16384 --fisher-fraction 0.1 \
+        --out "$OUT/train_mjx_${tasks// /-}.json"
     ;;
-M16) # the same at 16K envs (ant's 16K rows exist: F0)
-    run 380 $TT --tasks halfcheetah humanoid walker2d --methods rl rl+lstm --num-envs 16384 --fisher-fraction 0.1 \
-        --out "$OUT/train_mjx_16k.json"
-    run 200 python3 benchmarks/env_throughput.py --tasks halfcheetah humanoid walker2d --batch-sizes 16384 --raw \
-        --out "$OUT/env_throughput_mjx_16k.json"
+V)  # issues 3, 6: the raw and wrapped env limits of the MJX tasks given, at 4K and 16K envs, which
+    # M's rows are read against: bash gpu_batch.sh V TASK...
+    shift; tasks="$*"
+    run 200 python3 benchmarks/env_throughput.py --tasks $tasks --batch-sizes 4096 16384 --raw \
+        --out "$OUT/env_throughput_mjx_${tasks// /-}.json"
     ;;
 K)  # issue 3: where the LSTM's extra time on ant goes: rl against rl+lstm at 16K envs, Fisher on a tenth,
     # with 10 and 1 conjugate-gradient iterations (the Fisher products' share of it; ~260 s)
