@@ -12,7 +12,9 @@ turns NaN or infinite stops with one line and status 1, its last good checkpoint
 
 `train` and `expert` save the whole training state under OUT/checkpoints/ after every chunk
 (`--checkpoint-every N` chunks, 0: never; the last two kept); `--resume` continues a killed run in
-its output folder from the latest intact checkpoint, bitwise as if it had not stopped.
+its output folder from the latest intact checkpoint, bitwise as if it had not stopped. With
+`--checkpoint-without-envs` (also `reproduce`'s) the checkpoints leave out the env states, so that
+MJX runs' checkpoints stay small enough to move between machines; a resume then starts fresh episodes.
 `expert --max-seconds S` stops after the evaluation block that passes S seconds of training and saves
 the expert as it is then; `--resume` continues it toward `--iterations`.
 
@@ -186,6 +188,7 @@ def _build_parser() -> argparse.ArgumentParser:
     p.add_argument("--max-seconds", type=_positive_float, default=None,
                    help="stop when this many seconds have passed (a run stops after its current evaluation block, "
                         f"checkpointed) and exit with status {EXIT_UNFINISHED}; the same command goes on from there")
+    _checkpoint_envs_option(p)
 
     p = sub.add_parser("report", help="markdown report with figures of a `reproduce` results folder")
     p.add_argument("results", help="results folder of `simile-jax reproduce`")
@@ -215,6 +218,13 @@ def _checkpoint_options(p) -> None:
     p.add_argument("--checkpoint-every", type=_non_negative_int, default=1,
                    help="save a checkpoint under OUT/checkpoints every N chunks (0: never)")
     p.add_argument("--resume", action="store_true", help="continue the run in OUT from its latest checkpoint")
+    _checkpoint_envs_option(p)
+
+
+def _checkpoint_envs_option(p) -> None:
+    p.add_argument("--checkpoint-without-envs", dest="checkpoint_envs", action="store_false",
+                   help="leave the env states out of the checkpoints (small enough to move between machines); a "
+                        "resume then starts fresh episodes, and must pass this flag too")
 
 
 def _checkpoint_dir(args, out: Path, what: str):
@@ -266,7 +276,8 @@ def cmd_expert(args) -> None:
     t0 = time.time()
     state, metrics = runner.run_training(config, train_env, None, seeds=1, seed=args.seed, checkpoint_dir=directory,
                                          checkpoint_every=args.checkpoint_every or 1, resume=args.resume,
-                                         devices=mesh, max_seconds=args.max_seconds)
+                                         devices=mesh, max_seconds=args.max_seconds,
+                                         checkpoint_envs=args.checkpoint_envs)
     state = jax.tree.map(lambda x: x[0], state)
     iterations_done = np.shape(metrics["eval"]["eval/return_mean"])[1] * eval_every
     policy = networks.make_policy(args.policy, eval_env.observation_size, eval_env.action_size, eval_env.discrete,
@@ -434,7 +445,7 @@ def cmd_train(args) -> None:
                                          fusion_reward=args.fusion_reward,
                                          hidden_size=args.hidden_size, eval_every=args.eval_every,
                                          eval_episodes=args.eval_episodes, fisher_fraction=args.fisher_fraction,
-                                         max_seconds=args.max_seconds)
+                                         max_seconds=args.max_seconds, checkpoint_envs=args.checkpoint_envs)
         if not summary.get("finished", True):
             raise runner.OutOfTime(f"--max-seconds {args.max_seconds:g} passed at iteration "
                                    f"{summary['iterations_done']}/{summary['iterations_planned']} (checkpointed in "
@@ -475,7 +486,7 @@ def cmd_reproduce(args) -> None:
     grid = reproduce.select(grid, args.tasks, args.methods, args.seeds)
     print(f"reproduce [{args.section}] into {args.out}: {', '.join(grid.tasks)} x {', '.join(grid.methods)}")
     runs = reproduce.reproduce(grid, Path(args.out), Path(args.demos_dir) if args.demos_dir else None, args.seed,
-                               max_seconds=args.max_seconds)
+                               max_seconds=args.max_seconds, checkpoint_envs=args.checkpoint_envs)
     print(f"{len(runs)} runs finished in {args.out} (index.json, results.csv); "
           f"`simile-jax report {args.out}` writes the report")
 

@@ -169,12 +169,14 @@ OutOfTime = runner.OutOfTime
 
 
 def reproduce(grid: Grid, root: Path, demos_dir: Path | None = None, seed: int = 0, log=print,
-              max_seconds: float | None = None) -> list[dict]:
+              max_seconds: float | None = None, checkpoint_envs: bool = True) -> list[dict]:
     """Runs every (task, method) of `grid` not yet finished in `root`; returns the index's runs.
 
     `max_seconds`: a budget for this call. A GAIL or IRL run still going when it is spent stops after
     its current evaluation block (checkpointed, not in the index); no run starts once it is spent;
     BC runs, one program each, are not cut. Raises `OutOfTime` naming where it stopped.
+    `checkpoint_envs=False`: checkpoints without the env states (`runner.run_training`), small enough
+    to move between machines; a run must go on with the setting it started with.
     """
     if max_seconds is not None and not max_seconds > 0:
         raise ValueError(f"max_seconds must be > 0, got {max_seconds}")
@@ -211,7 +213,8 @@ def reproduce(grid: Grid, root: Path, demos_dir: Path | None = None, seed: int =
                                                  eval_every=grid.eval_every.get(task),
                                                  classifier_window=grid.classifier_window.get(task),
                                                  shifts=grid.shifts.get(task, ()),
-                                                 max_seconds=None if deadline is None else deadline - time.time())
+                                                 max_seconds=None if deadline is None else deadline - time.time(),
+                                                 checkpoint_envs=checkpoint_envs)
                 if not summary.get("finished", True):
                     raise OutOfTime(f"the budget of {max_seconds:g} s ran out in {task} / {method} at iteration "
                                     f"{summary['iterations_done']}/{summary['iterations_planned']} (checkpointed); "

@@ -136,7 +136,7 @@ def _check_finite(metrics: dict, first_iteration: int, checkpoint_dir, last_save
 
 def run_training(config: train.TrainConfig, env, demos, seeds: int, seed: int = 0, log=print,
                  chunk_evals: int = 1, checkpoint_dir=None, checkpoint_every: int = 1, max_to_keep: int = 2,
-                 resume: bool = False, devices=None, max_seconds: float | None = None):
+                 resume: bool = False, devices=None, max_seconds: float | None = None, checkpoint_envs: bool = True):
     """Trains `seeds` seeds vmapped in one program; returns `(state, metrics)`, leading axis [S]: the
     metrics as numpy, the state as jax arrays on the devices (laid out as described below).
 
@@ -147,6 +147,14 @@ def run_training(config: train.TrainConfig, env, demos, seeds: int, seed: int = 
     equals an uninterrupted run's bitwise (same program, same chunks). Without `resume`, a
     `checkpoint_dir` that holds checkpoints is refused (FileExistsError). A chunk whose state turns
     non-finite raises `NonFiniteError`; it is not saved.
+
+    `checkpoint_envs=False` leaves the rollout state (`TrainState.rollout_state`: the env states, the
+    policy's carry and a_{t-1}, `[S, B, ...]`) out of the checkpoints, which keeps them small (an MJX
+    task's env states are tens of MiB per seed at thousands of envs, `benchmarks/env_state_size.py`).
+    A resume from such a checkpoint starts fresh episodes in every env (reset with the seed's key
+    folded with the iteration) and is then no longer bitwise the uninterrupted run; everything
+    learned (networks, optimiser, observation statistics, PRNG key) is restored. A run must be
+    resumed with the setting it was saved with (CheckpointError otherwise).
 
     `max_seconds`: a wall-clock budget for this call's training. The run stops after the first chunk
     that ends past it, saves a checkpoint there (with `checkpoint_dir`) and returns the iterations
@@ -177,6 +185,7 @@ def run_training(config: train.TrainConfig, env, demos, seeds: int, seed: int = 
                   in_shardings=(shardings, replicated), out_shardings=(shardings, replicated))
     expert = jax.device_put(trainer.expert, replicated)
     info = run_info(config, env, demos, seeds, seed, chunk_iterations)
+    info["checkpoint_envs"] = checkpoint_envs
     ckpt = None
     if checkpoint_dir is not None and jax.process_count() > 1:
         raise ValueError("checkpoints are written from one host: pass checkpoint_dir=None (--checkpoint-every 0) "
@@ -195,8 +204,14 @@ def run_training(config: train.TrainConfig, env, demos, seeds: int, seed: int = 
     done, chunks, last_saved, seconds = 0, [], None, []
     try:
         if resume:
-            done, state, restored, _ = ckpt.restore(state, info, defaults=config_dict(train.TrainConfig()))
-            state = jax.device_put(state, shardings)
+            # a key added after a checkpoint was written matches its default, the old behaviour
+            defaults = {**config_dict(train.TrainConfig()), "checkpoint_envs": True}
+            done, restored_state, restored, _ = ckpt.restore(_saved_part(state, checkpoint_envs), info,
+                                                             defaults=defaults)
+            if not checkpoint_envs:
+                fresh = init(jax.vmap(lambda k: jax.random.fold_in(k, done))(keys))
+                restored_state = restored_state.replace(rollout_state=fresh.rollout_state)
+            state = jax.device_put(restored_state, shardings)
             if done % chunk_iterations or done > config.num_iterations:
                 raise checkpoint.CheckpointError(f"{checkpoint_dir / str(done)} is at iteration {done}, not a chunk "
                                                  f"boundary of this run")
@@ -222,7 +237,7 @@ def run_training(config: train.TrainConfig, env, demos, seeds: int, seed: int = 
             if ckpt is not None and ((c + 1) % checkpoint_every == 0 or last):
                 if len(chunks) > 1:
                     chunks = [jax.tree.map(lambda *xs: np.concatenate(xs, axis=1), *chunks)]
-                path = ckpt.save(done, state, chunks[0], info)
+                path = ckpt.save(done, _saved_part(state, checkpoint_envs), chunks[0], info)
                 last_saved = done
                 log(f"  checkpoint: saved iteration {done} ({path})")
             if out_of_time and done < config.num_iterations:
@@ -234,6 +249,11 @@ def run_training(config: train.TrainConfig, env, demos, seeds: int, seed: int = 
     metrics = jax.tree.map(lambda *xs: np.concatenate(xs, axis=1), *chunks)
     metrics["chunk_seconds"] = np.asarray(seconds)  # wall seconds of each chunk run by this call
     return state, metrics
+
+
+def _saved_part(state: train.TrainState, checkpoint_envs: bool) -> train.TrainState:
+    """What a checkpoint holds of `state`: all of it, or all but the rollout state (None)."""
+    return state if checkpoint_envs else state.replace(rollout_state=None)
 
 
 def _steady_seconds_per_iteration(chunk_seconds, config: train.TrainConfig, chunk_evals: int = 1) -> float:
@@ -394,10 +414,11 @@ def evaluate_shifted(task: str, config: train.TrainConfig, state, shifts, episod
 
 def train_imitation(task: str, method: str, env, demos, seeds: int, out: Path | None, seed: int = 0,
                     log=print, checkpoint_dir=None, checkpoint_every: int = 1, resume: bool = False,
-                    devices=None, shifts=(), max_seconds: float | None = None, **overrides) -> dict:
+                    devices=None, shifts=(), max_seconds: float | None = None, checkpoint_envs: bool = True,
+                    **overrides) -> dict:
     """Runs one method (GAIL or IRL family) on `task` from `demos`; returns the summary dict.
-    `checkpoint_dir`, `checkpoint_every`, `resume`, `devices`, `max_seconds`: see `run_training`.
-    `shifts`: override dicts of shifted dynamics on which the final policies are also evaluated
+    `checkpoint_dir`, `checkpoint_every`, `resume`, `devices`, `max_seconds`, `checkpoint_envs`: see
+    `run_training`. `shifts`: override dicts of shifted dynamics on which the final policies are also evaluated
     (`evaluate_shifted`). A run that `max_seconds` stopped early writes nothing to `out` (its last
     checkpoint holds it) and returns `{"finished": False, "iterations_done", "iterations_planned"}`."""
     train_demos, _ = data.train_test_split(demos)
@@ -405,7 +426,7 @@ def train_imitation(task: str, method: str, env, demos, seeds: int, out: Path | 
     t0 = time.time()
     state, metrics = run_training(config, env, train_demos, seeds, seed, log, checkpoint_dir=checkpoint_dir,
                                   checkpoint_every=checkpoint_every, resume=resume, devices=devices,
-                                  max_seconds=max_seconds)
+                                  max_seconds=max_seconds, checkpoint_envs=checkpoint_envs)
     elapsed = time.time() - t0
     iterations_done = int(np.asarray(metrics["eval"]["eval/iteration"])[0, -1])
     if iterations_done < config.num_iterations:

@@ -1,0 +1,71 @@
+"""Checkpoints without the env states (`run_training(checkpoint_envs=False)`, `--checkpoint-without-envs`).
+
+A run on cartpole, TRPO on the true reward, 2 seeds, finishes at iteration 2 with such a checkpoint;
+resuming it with nothing left to run returns the restored state: everything learned equals the
+saved run's bitwise, the rollout state is a fresh one (every env about to start an episode).
+"""
+
+import jax
+import numpy as np
+import pytest
+
+from simile_jax import checkpoint, cli, envs, runner, train
+
+CONFIG = train.TrainConfig(method="rl", num_envs=4, rollout_length=8, hidden_size=8, num_iterations=2, eval_every=1,
+                           eval_episodes=1)
+
+
+def leaves_equal(a, b) -> bool:
+    key_data = lambda x: jax.random.key_data(x) if jax.dtypes.issubdtype(x.dtype, jax.dtypes.prng_key) else x
+    la, lb = (jax.tree.leaves(jax.tree.map(key_data, t)) for t in (a, b))
+    return len(la) == len(lb) and all(np.array_equal(np.asarray(x), np.asarray(y)) for x, y in zip(la, lb, strict=True))
+
+
+@pytest.fixture(scope="module")
+def saved(tmp_path_factory):
+    directory = tmp_path_factory.mktemp("run") / "checkpoints"
+    state, _ = runner.run_training(CONFIG, envs.make("cartpole"), None, seeds=2, checkpoint_dir=directory,
+                                   checkpoint_envs=False, log=lambda *_: None)
+    return directory, state
+
+
+def test_the_checkpoint_leaves_the_rollout_state_out(saved):
+    directory, _ = saved
+    with checkpoint.Checkpoints(directory) as ck:
+        state, _, run = ck.read(2)
+    paths = [path for path, _, _ in run["state"]]
+    assert paths and not any(p.startswith(".rollout_state") for p in paths)
+    assert any(p.startswith(".policy_params") for p in paths) and ".obs_stats.count" in paths
+    assert run["config"]["checkpoint_envs"] is False
+
+
+def test_resume_restores_what_was_learned_and_starts_fresh_episodes(saved):
+    directory, before = saved
+    after, metrics = runner.run_training(CONFIG, envs.make("cartpole"), None, seeds=2, checkpoint_dir=directory,
+                                         resume=True, checkpoint_envs=False, log=lambda *_: None)
+    assert metrics["chunk_seconds"].size == 0  # nothing left to run: `after` is the restored state
+    assert leaves_equal(after.replace(rollout_state=None), before.replace(rollout_state=None))
+    assert int(after.iteration[0]) == 2
+    np.testing.assert_array_equal(np.asarray(after.rollout_state.reset), 1.0)  # every env starts an episode
+    assert not np.array_equal(np.asarray(before.rollout_state.reset), 1.0)  # which the saved run's did not
+    assert not leaves_equal(after.rollout_state.env_state, before.rollout_state.env_state)
+
+
+def test_resume_with_the_other_setting_is_refused(saved, tmp_path):
+    directory, _ = saved
+    with pytest.raises(checkpoint.CheckpointError, match="checkpoint_envs: False there, True here"):
+        runner.run_training(CONFIG, envs.make("cartpole"), None, seeds=2, checkpoint_dir=directory, resume=True,
+                            log=lambda *_: None)
+    full = tmp_path / "full"
+    runner.run_training(CONFIG, envs.make("cartpole"), None, seeds=2, checkpoint_dir=full, log=lambda *_: None)
+    with pytest.raises(checkpoint.CheckpointError, match="checkpoint_envs: True there, False here"):
+        runner.run_training(CONFIG, envs.make("cartpole"), None, seeds=2, checkpoint_dir=full, resume=True,
+                            checkpoint_envs=False, log=lambda *_: None)
+
+
+def test_the_flag_reaches_train_expert_and_reproduce():
+    parser = cli._build_parser()
+    for argv in (["train", "--env", "cartpole", "--method", "gail", "--demos", "d.npz", "--out", "o"],
+                 ["expert", "--env", "cartpole", "--out", "o"], ["reproduce"]):
+        assert parser.parse_args(argv).checkpoint_envs is True
+        assert parser.parse_args([*argv, "--checkpoint-without-envs"]).checkpoint_envs is False
