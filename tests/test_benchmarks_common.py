@@ -40,3 +40,20 @@ def test_env_state_size_counts_the_bytes_of_a_vmapped_reset():
     env = envs.make("cartpole")
     states = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(0), 5))
     assert env_state_size.state_bytes("cartpole", 5) == sum(x.nbytes for x in jax.tree.leaves(states)) > 0
+
+
+def test_learned_state_bytes_is_what_a_checkpoint_without_envs_stores(tmp_path):
+    """The estimate equals the bytes of the state leaves that `run_training(checkpoint_envs=False)`
+    writes for a real run (cartpole gail+simile, 2 seeds of 4 envs)."""
+    from benchmarks import env_state_size
+    from simile_jax import assets, checkpoint, data, envs, methods, runner, train
+
+    env = envs.make("cartpole")
+    config = train.TrainConfig(num_envs=4, rollout_length=8, num_iterations=1, eval_every=1, eval_episodes=1,
+                               **methods.method_switches("gail+simile"))
+    runner.run_training(config, env, data.load_demos(assets.demos_path("cartpole")), seeds=2,
+                        checkpoint_dir=tmp_path, checkpoint_envs=False, log=lambda *_: None)
+    with checkpoint.Checkpoints(tmp_path) as ck:
+        state, _, _ = ck.read(1)
+    stored = sum(x.nbytes for x in state.values())
+    assert env_state_size.learned_state_bytes("cartpole", "gail+simile", 2, 4, rollout_length=8) == stored > 0
