@@ -100,13 +100,15 @@ def median_seconds(fn: Callable[[], Any], repeats: int) -> tuple[float, list[flo
 
 
 def write_results(path: str, results: Any, **extra: Any) -> str:
-    """Writes ``results`` with device, versions, command and date to ``path`` (JSON); returns path."""
+    """Writes ``results`` with device, versions, command, date, commit and the XLA_FLAGS it ran under
+    (an empty string when unset: flags change the programs' speed) to ``path`` (JSON); returns path."""
     payload = {
         "device": device_info(),
         "versions": versions(),
         "command": command_line(),
         "date": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
         "commit": source_commit(),
+        "xla_flags": os.environ.get("XLA_FLAGS", ""),
         **extra,
         "results": results,
     }

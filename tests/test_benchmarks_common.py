@@ -10,10 +10,12 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from benchmarks import common  # noqa: E402
 
 
-def test_result_file_names_device_versions_command_date_and_commit(tmp_path):
+def test_result_file_names_device_versions_command_date_commit_and_xla_flags(tmp_path, monkeypatch):
+    monkeypatch.setenv("XLA_FLAGS", "--xla_gpu_enable_command_buffer=")
     path = common.write_results(str(tmp_path / "r.json"), [{"x": 1}], config={"a": 2})
     payload = json.loads(Path(path).read_text())
-    assert list(payload)[:5] == ["device", "versions", "command", "date", "commit"]
+    assert list(payload)[:6] == ["device", "versions", "command", "date", "commit", "xla_flags"]
+    assert payload["xla_flags"] == "--xla_gpu_enable_command_buffer="
     assert payload["results"] == [{"x": 1}] and payload["config"] == {"a": 2}
     head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=Path(__file__).parent, capture_output=True, text=True)
     if head.returncode == 0:  # a git checkout (CI's clean clone is one)
