@@ -108,24 +108,26 @@ R)  # issue 5: one (task, method) of the MuJoCo grid ([full] of experiments/tabl
     # in one program): bash gpu_batch.sh R TASK METHOD [SECONDS] (default hopper gail+simile 450).
     # Stops after the evaluation block that passes SECONDS, checkpointed under /tmp/grid without the
     # env states (--checkpoint-without-envs: the MJX env states are 56 MiB at hopper's 3 x 4,096 envs,
-    # too large for $OUT). Two files come back: $OUT/grid_TASK_METHOD.tar (the results folder without
-    # checkpoints) and $OUT/grid_TASK_METHOD_checkpoint.tar (the latest checkpoint step) ('+' as '-').
-    # To go on in a later session, put both in tmp/grid/ here and name tmp/grid in carry: a machine
-    # without /tmp/grid unpacks them first. On the same warm machine the same command goes on from
-    # /tmp/grid. Humanoid's demonstrations (165 MB) are not in the repo: make
-    # experiments/demos/humanoid.npz there first (experiments/demos/README.md).
-    task=${2:-hopper}; method=${3:-gail+simile}; seconds=${4:-450}; name=grid_${task}_${method//+/-}
-    if [ ! -d /tmp/grid ] && [ -f "tmp/grid/$name.tar" ]; then
-        for f in "tmp/grid/$name.tar" "tmp/grid/${name}_checkpoint.tar"; do [ -f "$f" ] && tar -xf "$f" -C /tmp; done
-        echo "unpacked the carried tmp/grid/$name*.tar into /tmp/grid"
+    # too large for $OUT; a step without them is 2.5 MiB, benchmarks/results/env_state_size_cpu.json).
+    # Two files come back: $OUT/grid_results.tar (the whole results folder so far, every run's, without
+    # checkpoints) and $OUT/grid_TASK_METHOD_checkpoint.tar (this run's latest checkpoint step; '+' as '-').
+    # To go on in a later session, put them in tmp/grid/ here (the results tar replacing the older one)
+    # and name tmp/grid in carry: a machine without /tmp/grid unpacks the results tar, then every
+    # checkpoint tar. On the same warm machine the same command goes on from /tmp/grid. Humanoid's
+    # demonstrations (165 MB) are not in the repo: make experiments/demos/humanoid.npz there first
+    # (experiments/demos/README.md).
+    task=${2:-hopper}; method=${3:-gail+simile}; seconds=${4:-450}
+    if [ ! -d /tmp/grid ] && [ -f tmp/grid/grid_results.tar ]; then
+        for f in tmp/grid/grid_results.tar tmp/grid/*_checkpoint.tar; do [ -f "$f" ] && tar -xf "$f" -C /tmp; done
+        echo "unpacked the carried tmp/grid/*.tar into /tmp/grid"
     fi
     run $((seconds + 120)) python3 -m simile_jax.cli reproduce --tasks "$task" --methods "$method" \
         --demos-dir experiments/demos --out /tmp/grid --max-seconds "$seconds" --checkpoint-without-envs
-    cp /tmp/run.log "/tmp/grid/reproduce_$(date +%H%M%S).log"
-    tar -cf "$OUT/$name.tar" -C /tmp --exclude checkpoints grid
+    cp /tmp/run.log "/tmp/grid/reproduce_${task}_${method//+/-}_$(date +%H%M%S).log"
+    tar -cf "$OUT/grid_results.tar" -C /tmp --exclude checkpoints grid
     ck=grid/$task/$method/checkpoints
     last=$(ls /tmp/$ck 2>/dev/null | grep -E '^[0-9]+$' | sort -n | tail -1)
-    if [ -n "$last" ]; then tar -cf "$OUT/${name}_checkpoint.tar" -C /tmp "$ck/$last"; fi
+    if [ -n "$last" ]; then tar -cf "$OUT/grid_${task}_${method//+/-}_checkpoint.tar" -C /tmp "$ck/$last"; fi
     ls -l "$OUT"
     ;;
 E)  # issue 5: a MuJoCo expert by TRPO: bash gpu_batch.sh E TASK SECONDS [ENVS] [ROLLOUT].
