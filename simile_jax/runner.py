@@ -440,6 +440,8 @@ def train_imitation(task: str, method: str, env, demos, seeds: int, out: Path | 
                "convergence": convergence(metrics, config), "wall_seconds": elapsed,
                "seconds_per_iteration": _steady_seconds_per_iteration(metrics["chunk_seconds"], config),
                "config": config_dict(config),
+               # False: a resume, if any (the logs' "resuming from iteration N"), started fresh episodes
+               "checkpoint_envs": checkpoint_envs,
                "environment": environment_info(), "devices": int(train.make_mesh(devices).devices.size)}
     if shifts:
         summary["shifted"] = evaluate_shifted(task, config, state, shifts, seed=seed, log=log,

@@ -69,3 +69,14 @@ def test_the_flag_reaches_train_expert_and_reproduce():
                  ["expert", "--env", "cartpole", "--out", "o"], ["reproduce"]):
         assert parser.parse_args(argv).checkpoint_envs is True
         assert parser.parse_args([*argv, "--checkpoint-without-envs"]).checkpoint_envs is False
+
+
+def test_the_summary_says_whether_checkpoints_held_the_envs(tmp_path):
+    from simile_jax import assets, data
+
+    demos = data.load_demos(assets.demos_path("cartpole"))
+    summary = runner.train_imitation("cartpole", "gail", envs.make("cartpole"), demos, seeds=1, out=None,
+                                     log=lambda *_: None, checkpoint_dir=tmp_path / "checkpoints",
+                                     checkpoint_envs=False, num_envs=4, rollout_length=8, hidden_size=8,
+                                     num_iterations=1, eval_every=1, eval_episodes=1)
+    assert summary["checkpoint_envs"] is False
