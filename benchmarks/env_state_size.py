@@ -27,12 +27,16 @@ from benchmarks.common import device_slug, write_results  # noqa: E402
 from simile_jax import data, envs, methods, train  # noqa: E402
 
 
+def tree_bytes(tree) -> int:
+    """Bytes of the leaves of `tree` (arrays or `jax.ShapeDtypeStruct`s)."""
+    return sum(leaf.size * leaf.dtype.itemsize for leaf in jax.tree.leaves(tree))
+
+
 def state_bytes(task: str, num_envs: int) -> int:
     """Bytes of the env states of `num_envs` envs of `task`, as `jax.vmap(env.reset)` makes them."""
     env = envs.make(task)
     keys = jax.ShapeDtypeStruct((num_envs, 2), jnp.uint32)
-    states = jax.eval_shape(jax.vmap(env.reset), keys)
-    return sum(leaf.size * leaf.dtype.itemsize for leaf in jax.tree.leaves(states))
+    return tree_bytes(jax.eval_shape(jax.vmap(env.reset), keys))
 
 
 def learned_state_bytes(task: str, method: str, seeds: int, envs_per_seed: int, rollout_length: int = 50) -> int:
@@ -49,8 +53,7 @@ def learned_state_bytes(task: str, method: str, seeds: int, envs_per_seed: int, 
                        returns=np.zeros((1,), np.float32), metadata={})
     trainer = train.make_trainer(config, env, None if method == "rl" else demos)
     keys = jax.random.split(jax.random.key(0), seeds)
-    state = jax.eval_shape(jax.vmap(trainer.init), keys).replace(rollout_state=None)
-    return sum(leaf.size * leaf.dtype.itemsize for leaf in jax.tree.leaves(state))
+    return tree_bytes(jax.eval_shape(jax.vmap(trainer.init), keys).replace(rollout_state=None))
 
 
 def main(argv=None) -> None:
