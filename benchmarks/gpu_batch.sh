@@ -110,7 +110,8 @@ R)  # issue 5: one (task, method) of the MuJoCo grid ([full] of experiments/tabl
     # env states (--checkpoint-without-envs: the MJX env states are 56 MiB at hopper's 3 x 4,096 envs,
     # too large for $OUT; a step without them is 2.5 MiB, benchmarks/results/env_state_size_cpu.json).
     # Two files come back: $OUT/grid_results.tar (the whole results folder so far, every run's, without
-    # checkpoints) and $OUT/grid_TASK_METHOD_checkpoint.tar (this run's latest checkpoint step; '+' as '-').
+    # checkpoints) and $OUT/grid_TASK_METHOD_checkpoint.tar (this run's latest checkpoint step and its
+    # calls.json; '+' as '-').
     # To go on in a later session, put them in tmp/grid/ here (the results tar replacing the older one)
     # and name tmp/grid in carry: a machine without /tmp/grid unpacks the results tar, then every
     # checkpoint tar. On the same warm machine the same command goes on from /tmp/grid. Humanoid's
@@ -127,7 +128,9 @@ R)  # issue 5: one (task, method) of the MuJoCo grid ([full] of experiments/tabl
     tar -cf "$OUT/grid_results.tar" -C /tmp --exclude checkpoints grid
     ck=grid/$task/$method/checkpoints
     last=$(ls /tmp/$ck 2>/dev/null | grep -E '^[0-9]+$' | sort -n | tail -1)
-    if [ -n "$last" ]; then tar -cf "$OUT/grid_${task}_${method//+/-}_checkpoint.tar" -C /tmp "$ck/$last"; fi
+    # with calls.json beside it: every call's iterations and seconds (checkpoint.write_calls)
+    if [ -n "$last" ]; then tar -cf "$OUT/grid_${task}_${method//+/-}_checkpoint.tar" -C /tmp "$ck/$last" \
+        $( [ -f "/tmp/$ck/calls.json" ] && echo "$ck/calls.json" ); fi
     ls -l "$OUT"
     ;;
 E)  # issue 5: a MuJoCo expert by TRPO: bash gpu_batch.sh E TASK SECONDS [ENVS] [ROLLOUT].

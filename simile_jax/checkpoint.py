@@ -33,6 +33,7 @@ import numpy as np
 import orbax.checkpoint as ocp
 
 MANIFEST = "manifest.json"
+CALLS = "calls.json"  # beside the steps: each call that trained the run (`write_calls`)
 FORMAT_VERSION = 1
 
 
@@ -252,6 +253,32 @@ class Checkpoints:
         if moved:  # orbax caches its list of steps
             self.manager.reload()
         return moved
+
+
+def read_calls(directory) -> list[dict]:
+    """The calls that have trained the run checkpointed in `directory` (`write_calls`); [] if none yet."""
+    path = Path(directory) / CALLS
+    try:
+        calls = json.loads(path.read_text())["calls"]
+        for c in calls:
+            int(c["from_iteration"]), int(c["to_iteration"]), float(c["seconds"]), str(c["device"])
+    except FileNotFoundError:
+        return []
+    except (ValueError, KeyError, TypeError) as e:
+        raise CheckpointError(f"{path} is not a list of calls ({type(e).__name__}: {e}); move it aside to resume "
+                              f"(it only records the run's history)") from e
+    return calls
+
+
+def write_calls(directory, calls: list[dict]) -> None:
+    """Writes `directory/calls.json` (a temporary file renamed into place). One entry per call of
+    `run_training` on this run, in order: `from_iteration` (where it started: 0, or the step it resumed
+    from), `to_iteration` (the last step it saved), `seconds` (its wall seconds from its start to that
+    save, compilation included) and `device`. The file is not part of any step: a restore ignores it."""
+    path = Path(directory) / CALLS
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps({"calls": calls}, indent=1))
+    os.replace(tmp, path)
 
 
 def steps_in(directory) -> list[int]:

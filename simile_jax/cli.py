@@ -292,7 +292,8 @@ def cmd_expert(args) -> None:
                   "rollout_length": config.rollout_length, "max_kl": args.max_kl,
                   "eval_curve": {"iterations": [eval_every * (i + 1) for i in range(iterations_done // eval_every)],
                                  "return_mean": [float(x) for x in metrics["eval"]["eval/return_mean"][0]]},
-                  "wall_seconds": time.time() - t0,  # of this call (a resumed run's earlier calls not counted)
+                  "wall_seconds": time.time() - t0,  # of this call; "calls": every call's, earlier ones included
+                  "calls": metrics["calls"],
                   "environment": runner.environment_info()}
     policy_io.save_policy(out, state.policy_params, state.obs_stats, task=args.env, kind=args.policy,
                           hidden_size=config.hidden_size, observation_size=eval_env.observation_size,

@@ -344,6 +344,44 @@ def plot_curves(results, task: str, path: Path) -> bool:
     return True
 
 
+def run_seconds(summary: dict) -> tuple[float, list[str]]:
+    """Wall seconds a run took and the devices it ran on: the sum over every call that trained it
+    (`summary["calls"]`, each counted to its last checkpoint, compilation included), or where a run has
+    no such record (BC, or results written before it existed) its `wall_seconds` on its one device."""
+    calls = summary.get("calls")
+    if calls:
+        return float(sum(c["seconds"] for c in calls)), sorted({c["device"] for c in calls})
+    return float(summary.get("wall_seconds", 0.0)), [summary.get("environment", {}).get("device", "?")]
+
+
+def _duration(seconds: float) -> str:
+    return f"{seconds / 60:.1f} min" if seconds < 3600 else f"{seconds / 3600:.2f} h"
+
+
+def compute_table(results) -> str:
+    """Wall time per task (every method and seed of the folder), and for the classic and MuJoCo parts."""
+    from simile_jax import envs
+
+    lines = ["| task | runs | seeds per run | wall time | on |", "|---|---|---|---|---|"]
+    parts = {"classic control": [0.0, set()], "MuJoCo": [0.0, set()]}
+    for t in _tasks(results):
+        runs = [s for (task, _), s in results.items() if task == t]
+        seconds, devices = 0.0, set()
+        for s in runs:
+            run_s, run_devices = run_seconds(s)
+            seconds += run_s
+            devices.update(run_devices)
+        part = parts["classic control" if t.removesuffix(envs.PO_SUFFIX) in envs.CLASSIC_NAMES else "MuJoCo"]
+        part[0] += seconds
+        part[1].update(devices)
+        seeds = ", ".join(str(n) for n in sorted({s["seeds"] for s in runs}))
+        lines.append(f"| {t} | {len(runs)} | {seeds} | {_duration(seconds)} | {', '.join(sorted(devices))} |")
+    for name, (seconds, devices) in parts.items():
+        if devices:
+            lines.append(f"| **{name}** | | | **{_duration(seconds)}** | {', '.join(sorted(devices))} |")
+    return "\n".join(lines)
+
+
 def _environments(results) -> str:
     seen = set()
     for s in results.values():
@@ -381,6 +419,11 @@ def write_report(root: Path, out: Path | None = None) -> Path:
               "The paper: SIMILE makes the test returns less spread out than the baseline's. A run whose every "
               "episode fails (or succeeds) equally has no spread at all: read the spread beside Table 1.", "",
               spread_table(results), ""]
+    parts += ["## Compute time", "",
+              "Wall time of training, summed over every method and seed (seeds run vmapped in one program) and over "
+              "every call of a run that was stopped and resumed (each call counted from its start to its last "
+              "checkpoint, compilation included; process start-up and the writing of results not included).", "",
+              compute_table(results), ""]
     ablation = ablation_table(results)
     parts += ["## SIMILE ablation", ""]
     parts += ([ablation] if ablation else ["No ablation runs in this folder (`simile-jax reproduce --ablation`)."])

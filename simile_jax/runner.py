@@ -166,6 +166,7 @@ def run_training(config: train.TrainConfig, env, demos, seeds: int, seed: int = 
     else replicated, and the metrics come back replicated. ValueError if `config.num_envs` is not a
     multiple of the number of devices, or more devices are asked for than are visible.
     """
+    call_start = time.time()
     chunk_iterations = config.eval_every * chunk_evals
     if max_seconds is not None and not max_seconds > 0:
         raise ValueError(f"max_seconds must be > 0, got {max_seconds}")
@@ -201,7 +202,8 @@ def run_training(config: train.TrainConfig, env, demos, seeds: int, seed: int = 
     elif resume:
         raise ValueError("resume=True needs a checkpoint_dir")
     state = init(keys)
-    done, chunks, last_saved, seconds = 0, [], None, []
+    done, chunks, last_saved, seconds, calls = 0, [], None, [], []
+    device = f"{jax.devices()[0].platform}:{getattr(jax.devices()[0], 'device_kind', '')}"
     try:
         if resume:
             # a key added after a checkpoint was written matches its default, the old behaviour
@@ -219,6 +221,12 @@ def run_training(config: train.TrainConfig, env, demos, seeds: int, seed: int = 
             if moved:
                 log(f"  moved damaged checkpoints aside: {', '.join(p.name for p in moved)}")
             chunks, last_saved = [restored], done
+            calls = checkpoint.read_calls(checkpoint_dir)
+        calls.append({"from_iteration": done, "to_iteration": done, "seconds": time.time() - call_start,
+                      "device": device})
+        if ckpt is not None:
+            checkpoint.write_calls(checkpoint_dir, calls)
+        if resume:
             log(f"  resuming from iteration {done}/{config.num_iterations} ({checkpoint_dir / str(done)})")
         start = time.time()
         for c in range(done // chunk_iterations, config.num_iterations // chunk_iterations):
@@ -239,6 +247,8 @@ def run_training(config: train.TrainConfig, env, demos, seeds: int, seed: int = 
                     chunks = [jax.tree.map(lambda *xs: np.concatenate(xs, axis=1), *chunks)]
                 path = ckpt.save(done, _saved_part(state, checkpoint_envs), chunks[0], info)
                 last_saved = done
+                calls[-1].update(to_iteration=done, seconds=time.time() - call_start)
+                checkpoint.write_calls(checkpoint_dir, calls)
                 log(f"  checkpoint: saved iteration {done} ({path})")
             if out_of_time and done < config.num_iterations:
                 log(f"  stopped at iteration {done}/{config.num_iterations}: past the budget of {max_seconds:g} s")
@@ -248,6 +258,10 @@ def run_training(config: train.TrainConfig, env, demos, seeds: int, seed: int = 
             ckpt.close()
     metrics = jax.tree.map(lambda *xs: np.concatenate(xs, axis=1), *chunks)
     metrics["chunk_seconds"] = np.asarray(seconds)  # wall seconds of each chunk run by this call
+    if ckpt is None:
+        calls[-1].update(to_iteration=done, seconds=time.time() - call_start)
+    # every call that trained the run (`checkpoint.write_calls`): a killed call counts up to its last save
+    metrics["calls"] = calls
     return state, metrics
 
 
@@ -440,8 +454,8 @@ def train_imitation(task: str, method: str, env, demos, seeds: int, out: Path | 
                "convergence": convergence(metrics, config), "wall_seconds": elapsed,
                "seconds_per_iteration": _steady_seconds_per_iteration(metrics["chunk_seconds"], config),
                "config": config_dict(config),
-               # False: a resume, if any (the logs' "resuming from iteration N"), started fresh episodes
-               "checkpoint_envs": checkpoint_envs,
+               # with checkpoint_envs False, every call after the first started fresh episodes
+               "calls": metrics["calls"], "checkpoint_envs": checkpoint_envs,
                "environment": environment_info(), "devices": int(train.make_mesh(devices).devices.size)}
     if shifts:
         summary["shifted"] = evaluate_shifted(task, config, state, shifts, seed=seed, log=log,

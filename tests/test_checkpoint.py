@@ -398,6 +398,11 @@ def test_killed_three_times_and_resumed_equals_an_uninterrupted_run(cache, refer
     assert "resuming from iteration 4/" in text and f"checkpoint: saved iteration {ITERATIONS}" in text
     assert checkpoint.steps_in(ckpts) == [5, 6] and (ckpts / "5.damaged").is_dir()
     assert_same_run(out, reference)
+    # every call is recorded, up to its last save: the one killed straight after restoring saved nothing
+    calls = json.loads((out / "evaluation.json").read_text())["calls"]
+    assert [(c["from_iteration"], c["to_iteration"]) for c in calls] == [(0, 2), (2, 4), (4, 4), (4, ITERATIONS)]
+    reference_calls = json.loads((reference / "evaluation.json").read_text())["calls"]
+    assert [(c["from_iteration"], c["to_iteration"]) for c in reference_calls] == [(0, ITERATIONS)]
 
 
 def test_same_seed_is_bitwise_equal_and_another_seed_differs(cache, reference, tmp_path):

@@ -5,6 +5,7 @@ resuming it with nothing left to run returns the restored state: everything lear
 saved run's bitwise, the rollout state is a fresh one (every env about to start an episode).
 """
 
+
 import jax
 import numpy as np
 import pytest
@@ -44,6 +45,11 @@ def test_resume_restores_what_was_learned_and_starts_fresh_episodes(saved):
     after, metrics = runner.run_training(CONFIG, envs.make("cartpole"), None, seeds=2, checkpoint_dir=directory,
                                          resume=True, checkpoint_envs=False, log=lambda *_: None)
     assert metrics["chunk_seconds"].size == 0  # nothing left to run: `after` is the restored state
+    # both calls are recorded beside the steps: the first ran 0 -> 2, the resume started at 2 and saved nothing
+    calls = metrics["calls"]
+    assert [(c["from_iteration"], c["to_iteration"]) for c in calls] == [(0, 2), (2, 2)]
+    assert calls == checkpoint.read_calls(directory) and all(c["seconds"] > 0 for c in calls)
+    assert calls[0]["device"].startswith("cpu")
     assert leaves_equal(after.replace(rollout_state=None), before.replace(rollout_state=None))
     assert int(after.iteration[0]) == 2
     np.testing.assert_array_equal(np.asarray(after.rollout_state.reset), 1.0)  # every env starts an episode
@@ -80,3 +86,14 @@ def test_the_summary_says_whether_checkpoints_held_the_envs(tmp_path):
                                      checkpoint_envs=False, num_envs=4, rollout_length=8, hidden_size=8,
                                      num_iterations=1, eval_every=1, eval_episodes=1)
     assert summary["checkpoint_envs"] is False
+
+
+def test_a_damaged_call_record_is_refused_and_left_alone(tmp_path):
+    calls = [{"from_iteration": 0, "to_iteration": 4, "seconds": 1.5, "device": "cpu:cpu"}]
+    checkpoint.write_calls(tmp_path, calls)
+    assert checkpoint.read_calls(tmp_path) == calls and checkpoint.read_calls(tmp_path / "none") == []
+    for text in ('{"calls": [{"from_iteration": 0', '[1, 2]', '{"calls": [{"from_iteration": 0}]}'):
+        (tmp_path / checkpoint.CALLS).write_text(text)
+        with pytest.raises(checkpoint.CheckpointError, match="calls.json is not a list of calls"):
+            checkpoint.read_calls(tmp_path)
+        assert (tmp_path / checkpoint.CALLS).read_text() == text  # nothing overwritten

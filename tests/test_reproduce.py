@@ -8,7 +8,7 @@ import time
 import numpy as np
 import pytest
 
-from simile_jax import cli, policy_io, reproduce, runner
+from simile_jax import checkpoint, cli, policy_io, reproduce, runner
 from simile_jax import report as report_mod
 
 
@@ -89,6 +89,22 @@ def test_reproduce_resumes_and_reports(tmp_path):
     assert "177.19 +- 52.83" in text  # the paper's BC row, which we did not run
     assert (root / "figures" / "curve_cartpole.png").stat().st_size > 0
     assert "## Hidden information" in text and "| cartpole | masspole=0.5 | gail |" in text
+    assert re.search(r"\| cartpole \| 1 \| 2 \| [0-9.]+ min \| cpu:", text)  # the compute time
+
+
+def test_compute_time_sums_every_call_of_every_run():
+    cpu = {"environment": {"device": "cpu:cpu"}}
+    call = lambda seconds, device: {"from_iteration": 0, "to_iteration": 5, "seconds": seconds, "device": device}
+    results = {("cartpole", "gail"): {"seeds": 5, "calls": [call(600.0, "cpu:cpu")]},
+               ("cartpole", "bc"): {"seeds": 5, "wall_seconds": 300.0, **cpu},  # no calls: its wall_seconds
+               ("hopper", "gail"): {"seeds": 3, "calls": [call(3600.0, "gpu:H100"), call(1800.0, "gpu:H200")]},
+               ("hopper-po", "gail"): {"seeds": 3, "calls": [call(360.0, "gpu:H100")]}}
+    assert report_mod.compute_table(results).splitlines()[2:] == [
+        "| cartpole | 2 | 5 | 15.0 min | cpu:cpu |",
+        "| hopper | 1 | 3 | 1.50 h | gpu:H100, gpu:H200 |",
+        "| hopper-po | 1 | 3 | 6.0 min | gpu:H100 |",
+        "| **classic control** | | | **15.0 min** | cpu:cpu |",
+        "| **MuJoCo** | | | **1.60 h** | gpu:H100, gpu:H200 |"]
 
 
 def test_interrupted_run_resumes_from_its_checkpoint(tmp_path):
@@ -98,7 +114,7 @@ def test_interrupted_run_resumes_from_its_checkpoint(tmp_path):
     root = tmp_path / "results"
     whole = reproduce.reproduce(grid, root, log=lambda _: None)[0]["summary"]
     checkpoints = root / "cartpole" / "gail" / "checkpoints"
-    assert sorted(p.name for p in checkpoints.iterdir()) == ["10", "5"]
+    assert checkpoint.steps_in(checkpoints) == [5, 10]
     # as if killed during the second evaluation block: its checkpoint and the index entry are missing
     shutil.rmtree(checkpoints / "10")
     (root / "index.json").write_text(json.dumps({"runs": []}))
@@ -158,7 +174,7 @@ def test_time_budget_stops_after_a_block_and_the_same_command_goes_on(tmp_path, 
     out = capsys.readouterr().out
     assert "ran out in cartpole / gail at iteration 5/10" in out and "run the same command again" in out
     assert json.loads((root / "index.json").read_text())["runs"] == []
-    assert sorted(p.name for p in (root / "cartpole" / "gail" / "checkpoints").iterdir()) == ["5"]
+    assert checkpoint.steps_in(root / "cartpole" / "gail" / "checkpoints") == [5]
     assert not (root / "cartpole" / "gail" / "evaluation.json").exists()
     assert cli.main(argv) == 0
     assert "resuming from iteration 5/10" in capsys.readouterr().out
