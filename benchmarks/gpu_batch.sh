@@ -82,6 +82,15 @@ K)  # issue 3: where the LSTM's extra time on ant goes: rl against rl+lstm at 16
     run 330 $TT --tasks ant --methods rl rl+lstm --num-envs 16384 --fisher-fraction 0.1 --cg-iters 10 1 \
         --out "$OUT/train_ant_16k_cg.json"
     ;;
+X)  # issue 3: the lead for the LSTM's remaining extra time on ant (launch latency of the CG's sequential
+    # LSTM steps): F0's pair with XLA's default command buffers, then with WHILE and CONDITIONAL loops
+    # captured as CUDA graphs too (the result files record XLA_FLAGS), one process each (~450 s)
+    run 280 $TT --tasks ant --methods rl rl+lstm --num-envs 16384 --fisher-fraction 0.1 \
+        --out "$OUT/train_ant_16k_fisher01_xla_default.json"
+    XLA_FLAGS="${XLA_FLAGS:-} --xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL" \
+        run 280 $TT --tasks ant --methods rl rl+lstm --num-envs 16384 --fisher-fraction 0.1 \
+        --out "$OUT/train_ant_16k_fisher01_xla_while_graphs.json"
+    ;;
 P)  # issue 3: the LSTM's extra time on ant, stage by stage, from a GPU trace (profile_iteration.py turns
     # XLA's command buffers off so that kernels keep their HLO names; ~280 s)
     run 290 python3 benchmarks/profile_iteration.py --task ant --methods rl rl+lstm --num-envs 16384 \
