@@ -146,7 +146,9 @@ def run_training(config: train.TrainConfig, env, demos, seeds: int, seed: int = 
     `max_to_keep` kept); `resume=True` continues from the latest intact checkpoint, and the result
     equals an uninterrupted run's bitwise (same program, same chunks). Without `resume`, a
     `checkpoint_dir` that holds checkpoints is refused (FileExistsError). A chunk whose state turns
-    non-finite raises `NonFiniteError`; it is not saved.
+    non-finite raises `NonFiniteError`; it is not saved. `metrics["calls"]` lists every call that has
+    trained the run, this one last (`checkpoint.write_calls`: the iterations, wall seconds and device of
+    each; kept in `checkpoint_dir/calls.json`, so a resumed run's list holds the earlier calls too).
 
     `checkpoint_envs=False` leaves the rollout state (`TrainState.rollout_state`: the env states, the
     policy's carry and a_{t-1}, `[S, B, ...]`) out of the checkpoints, which keeps them small (an MJX
