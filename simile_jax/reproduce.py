@@ -28,6 +28,8 @@ from simile_jax import assets, checkpoint, data, envs, methods, runner
 
 DEFAULT_GRID = Path(__file__).resolve().parent.parent / "experiments" / "table1.toml"
 SECTIONS = ("full", "ablation", "quick", "hidden", "hidden_mjx", "mjx_cpu")
+GRID_KEYS = ("tasks", "methods", "seeds", "iterations", "num_envs", "eval_every", "classifier_window",
+             "fisher_fraction", "shifted")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -41,6 +43,7 @@ class Grid:
     num_envs: dict[str, int] = dataclasses.field(default_factory=dict)
     eval_every: dict[str, int] = dataclasses.field(default_factory=dict)  # iterations between true-reward evaluations
     classifier_window: dict[str, int] = dataclasses.field(default_factory=dict)  # TrainConfig.classifier_window
+    fisher_fraction: dict[str, float] = dataclasses.field(default_factory=dict)  # TrainConfig.fisher_fraction
     shifts: dict[str, list[dict]] = dataclasses.field(default_factory=dict)  # task -> overrides of shifted evaluations
 
 
@@ -59,6 +62,10 @@ def load_grid(path: Path = DEFAULT_GRID, section: str = "full") -> Grid:
         raise ValueError(f"{path} is not valid TOML: {err}") from None
     except KeyError:
         raise ValueError(f"{path} has no [{section}] grid") from None
+    unknown = sorted(set(spec) - set(GRID_KEYS))
+    if unknown:
+        raise ValueError(f"[{section}] of {path} has unknown keys {', '.join(unknown)}; expected among "
+                         f"{', '.join(GRID_KEYS)}")
     tasks, names = tuple(spec.get("tasks", ())), tuple(spec.get("methods", ()))
     if not tasks or not names:
         raise ValueError(f"[{section}] of {path} needs non-empty 'tasks' and 'methods'")
@@ -71,6 +78,7 @@ def load_grid(path: Path = DEFAULT_GRID, section: str = "full") -> Grid:
             envs.make(t, **o)  # ValueError naming the valid overrides, before anything runs
     return Grid(tasks, names, per_task, dict(spec.get("iterations", {})), dict(spec.get("num_envs", {})),
                 dict(spec.get("eval_every", {})), dict(spec.get("classifier_window", {})),
+                {t: float(f) for t, f in spec.get("fisher_fraction", {}).items()},
                 {t: o for t, o in shifts.items() if o})
 
 
@@ -212,6 +220,7 @@ def reproduce(grid: Grid, root: Path, demos_dir: Path | None = None, seed: int =
                                                  num_envs=grid.num_envs.get(task),
                                                  eval_every=grid.eval_every.get(task),
                                                  classifier_window=grid.classifier_window.get(task),
+                                                 fisher_fraction=grid.fisher_fraction.get(task),
                                                  shifts=grid.shifts.get(task, ()),
                                                  max_seconds=None if deadline is None else deadline - time.time(),
                                                  checkpoint_envs=checkpoint_envs)

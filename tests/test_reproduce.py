@@ -19,6 +19,7 @@ def test_shipped_grid_sections_load(section):
     if section == "full":
         assert grid.seeds["cartpole"] == 5 and grid.seeds["hopper"] == 3
         assert set(grid.methods) == {"bc", "irl", "irl+simile", "gail", "gail+simile"}
+        assert grid.fisher_fraction == {t: 0.1 for t in ("ant", "halfcheetah", "hopper", "humanoid", "walker2d")}
 
 
 @pytest.mark.parametrize("text, message", [
@@ -27,6 +28,7 @@ def test_shipped_grid_sections_load(section):
     ("[quick]\ntasks = ['cartpole']\nmethods = ['gial']\n", "unknown method 'gial'"),
     ("[quick]\ntasks = []\nmethods = ['gail']\n", "non-empty"),
     ("[quick\n", "not valid TOML"),
+    ("[quick]\ntasks = ['cartpole']\nmethods = ['gail']\nnum_env = { cartpole = 8 }\n", "unknown keys num_env"),
     ("[quick]\ntasks = ['cartpole']\nmethods = ['gail']\nshifted = { cartpole = [{ nosuch = 1.0 }] }\n", "nosuch"),
 ])
 def test_bad_grids_are_refused(tmp_path, text, message):
@@ -53,6 +55,7 @@ iterations = { cartpole = 10 }
 num_envs = { cartpole = 8 }
 eval_every = { cartpole = 5 }
 classifier_window = { cartpole = 25 }
+fisher_fraction = { cartpole = 0.5 }
 shifted = { cartpole = [{ masspole = 0.5 }] }
 """
 
@@ -68,6 +71,7 @@ def test_reproduce_resumes_and_reports(tmp_path):
     index = json.loads((root / "index.json").read_text())["runs"][0]
     assert index["summary"]["config"]["num_envs"] == 8 and index["summary"]["config"]["num_iterations"] == 10
     assert index["summary"]["config"]["eval_every"] == 5 and index["summary"]["config"]["classifier_window"] == 25
+    assert index["summary"]["config"]["fisher_fraction"] == 0.5
     assert {"jax", "commit"} <= set(index["summary"]["environment"])
     assert (root / "cartpole" / "gail" / "eval_curve.csv").exists()
     assert (root / "results.csv").read_text().splitlines()[1].startswith("cartpole,gail,2,")
