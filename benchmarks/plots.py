@@ -25,7 +25,7 @@ RESULTS = Path(__file__).parent / "results"
 DEFAULTS = {"rollout_length": 50, "hidden_size": 100, "fisher_fraction": 1.0, "lstm_unroll": 1}
 
 
-def _device_matches(device: dict, wanted: str) -> bool:
+def device_matches(device: dict, wanted: str) -> bool:
     if wanted == "cpu":
         return device.get("platform") == "cpu"
     return device.get("platform") != "cpu" and wanted.lower() in str(device.get("kind", "")).lower()
@@ -38,7 +38,7 @@ def load_rows(results_dir: Path, device: str, since: str = "") -> tuple[list[dic
     files = []
     for path in sorted(results_dir.glob("*.json")):
         data = json.loads(path.read_text())
-        if not isinstance(data, dict) or not _device_matches(data.get("device", {}), device):
+        if not isinstance(data, dict) or not device_matches(data.get("device", {}), device):
             continue
         if str(data.get("date", "")) < since:
             continue
@@ -63,7 +63,7 @@ def load_rows(results_dir: Path, device: str, since: str = "") -> tuple[list[dic
     return list(env.values()), list(train.values())
 
 
-def _at_defaults(row: dict, *free: str) -> bool:
+def at_defaults(row: dict, *free: str) -> bool:
     """At train_throughput.py's defaults except `free`, unchunked and on the default device (no mesh)."""
     return (all(row[k] == v for k, v in DEFAULTS.items() if k not in free)
             and row.get("cpu_batch_chunk") is None and row.get("devices") is None)
@@ -77,7 +77,7 @@ def lines_by_num_envs(env_rows, train_rows) -> dict[str, dict[str, list[tuple[fl
         if r.get("cpu_batch_chunk") is None:
             out[r["task"]][f"env ({r['variant']})"].append((r["batch_size"], r["steps_per_s"], r["source"]))
     for r in train_rows:
-        if _at_defaults(r):
+        if at_defaults(r):
             out[r["task"]][f"train: {r['method']}"].append((r["num_envs"], r["env_steps_per_second"], r["source"]))
     return {task: {k: sorted(v) for k, v in lines.items()} for task, lines in out.items()}
 
@@ -87,7 +87,7 @@ def lines_by(param: str, train_rows) -> dict[str, list[tuple[float, float]]]:
     defaults but `param`."""
     out = defaultdict(list)
     for r in train_rows:
-        if _at_defaults(r, param):
+        if at_defaults(r, param):
             out[f"{r['task']} {r['method']}, {r['num_envs']} envs"].append(
                 (r[param], r["seconds_per_iteration"], r["source"]))
     return {k: sorted(v) for k, v in out.items()}

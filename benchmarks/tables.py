@@ -19,12 +19,13 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from pathlib import Path
 
-RESULTS = Path(__file__).parent / "results"
+sys.path.insert(0, str(Path(__file__).parent))
+from plots import DEFAULTS, RESULTS, at_defaults, device_matches  # noqa: E402
+
 PAIR = ("rl", "rl+lstm")
-OTHER_DEFAULTS = {"rollout_length": 50, "hidden_size": 100, "lstm_unroll": 1, "cpu_batch_chunk": None,
-                  "devices": None}
 HEADER = ["| task | envs | Fisher | MLP s / iter | LSTM s / iter | LSTM extra | MLP steps/s | LSTM steps/s "
           "| raw env steps/s | MLP / raw | LSTM / raw | date, commit | sources |",
           "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
@@ -37,9 +38,7 @@ def _files(results_dir: Path, device: str, since: str):
         data = json.loads(path.read_text())
         if not isinstance(data, dict) or not isinstance(data.get("results"), list):
             continue
-        dev = data.get("device", {})
-        matches = dev.get("platform") == "cpu" if device == "cpu" else device in str(dev.get("kind", ""))
-        if matches and str(data.get("date", "")) >= since:
+        if device_matches(data.get("device", {}), device) and str(data.get("date", "")) >= since:
             out.append((str(data.get("date", "")), path, data))
     return sorted(out, key=lambda f: f[0])
 
@@ -54,11 +53,12 @@ def pairs(results_dir: Path, device: str, since: str = "") -> list[dict]:
         for r in data["results"]:
             if not isinstance(r, dict) or r.get("method") not in PAIR or "seconds_per_iteration" not in r:
                 continue
+            r = {**DEFAULTS, **{k: v for k, v in r.items() if v is not None}}
             if data["device"].get("platform") != "cpu":
-                r = dict(r, cpu_batch_chunk=None)  # recorded on the GPU too, where it does nothing
-            if any(r.get(k, v) != v for k, v in OTHER_DEFAULTS.items()):
+                r["cpu_batch_chunk"] = None  # recorded on the GPU too, where it does nothing
+            if not at_defaults(r, "fisher_fraction"):
                 continue
-            key = (r["task"], r["num_envs"], r.get("fisher_fraction") or 1.0)
+            key = (r["task"], r["num_envs"], r["fisher_fraction"])
             found.setdefault(key, {})[r["method"]] = r
         for (task, envs, fisher), pair in found.items():
             if len(pair) == 2:

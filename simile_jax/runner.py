@@ -42,14 +42,19 @@ def source_commit() -> str | None:
 SOURCE_COMMIT = source_commit()  # read once, when this process imports the code it runs
 
 
+def device_name() -> str:
+    """'platform:kind' of the first device ('gpu:NVIDIA H100 80GB HBM3', 'cpu:cpu')."""
+    device = jax.devices()[0]
+    return f"{device.platform}:{getattr(device, 'device_kind', '')}"
+
+
 def environment_info() -> dict:
     """Device, versions, source commit and host: written into every result file."""
     import brax
     import flax
     import optax
 
-    device = jax.devices()[0]
-    return {"device": f"{device.platform}:{getattr(device, 'device_kind', '')}", "num_devices": jax.device_count(),
+    return {"device": device_name(), "num_devices": jax.device_count(),
             "jax": jax.__version__, "flax": flax.__version__, "optax": optax.__version__, "brax": brax.__version__,
             "simile_jax": simile_jax.__version__, "commit": SOURCE_COMMIT, "python": platform.python_version(),
             "date": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
@@ -205,7 +210,6 @@ def run_training(config: train.TrainConfig, env, demos, seeds: int, seed: int = 
         raise ValueError("resume=True needs a checkpoint_dir")
     state = init(keys)
     done, chunks, last_saved, seconds, calls = 0, [], None, [], []
-    device = f"{jax.devices()[0].platform}:{getattr(jax.devices()[0], 'device_kind', '')}"
     try:
         if resume:
             # a key added after a checkpoint was written matches its default, the old behaviour
@@ -225,7 +229,7 @@ def run_training(config: train.TrainConfig, env, demos, seeds: int, seed: int = 
             chunks, last_saved = [restored], done
             calls = checkpoint.read_calls(checkpoint_dir)
         calls.append({"from_iteration": done, "to_iteration": done, "seconds": time.time() - call_start,
-                      "device": device})
+                      "device": device_name()})
         if ckpt is not None:
             checkpoint.write_calls(checkpoint_dir, calls)
         if resume:

@@ -5,7 +5,6 @@ resuming it with nothing left to run returns the restored state: everything lear
 saved run's bitwise, the rollout state is a fresh one (every env about to start an episode).
 """
 
-
 import jax
 import numpy as np
 import pytest
