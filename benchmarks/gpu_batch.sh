@@ -91,6 +91,11 @@ X)  # issue 3: the lead for the LSTM's remaining extra time on ant (launch laten
         run 280 $TT --tasks ant --methods rl rl+lstm --num-envs 16384 --fisher-fraction 0.1 \
         --out "$OUT/train_ant_16k_fisher01_xla_while_graphs.json"
     ;;
+S)  # issue 9: GAIL+SIMILE on ant and humanoid at 4,096 envs per device over 1, 2, 4 (8) GPUs, Fisher on a
+    # tenth, one process (on a kind with several GPUs; on one GPU it gives the one-device rows)
+    run 560 python3 benchmarks/scaling.py --tasks ant humanoid --methods gail+simile --envs-per-device 4096 \
+        --out "$OUT/scaling.json"
+    ;;
 P)  # issue 3: the LSTM's extra time on ant, stage by stage, from a GPU trace (profile_iteration.py turns
     # XLA's command buffers off so that kernels keep their HLO names; ~280 s)
     run 290 python3 benchmarks/profile_iteration.py --task ant --methods rl rl+lstm --num-envs 16384 \
