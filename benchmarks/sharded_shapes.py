@@ -1,0 +1,57 @@
+"""Which matrix products of the sharded training program run per device and which run whole on
+every device: the output shapes of every `dot` in the compiled iteration over a mesh of N devices.
+
+    XLA_FLAGS=--xla_force_host_platform_device_count=2 python benchmarks/sharded_shapes.py
+
+rl+lstm on cartpole (64 envs x 10 steps, hidden 16, so 32 envs per device on 2 devices), with the
+Fisher over all envs and over a quarter. A product over a device's share has 32 (one LSTM step) or
+320 (all its steps) rows; one over 64, 16 or 160 rows works on the whole batch, the 16 kept envs or
+a value-fit minibatch of all 640 rows, replicated. Results to
+`benchmarks/results/sharded_shapes_<device>.json`. No timing: the shapes are the program's.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import re
+import sys
+from collections import Counter
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+import jax  # noqa: E402
+
+from benchmarks.common import device_slug, write_results  # noqa: E402
+from simile_jax import envs, methods, train  # noqa: E402
+
+
+def dot_shapes(fisher_fraction: float, devices: int, num_envs: int = 64, rollout_length: int = 10) -> dict:
+    """`{"f32[32,64]": count, ...}`: output shapes of the compiled iteration's dots."""
+    env = envs.make("cartpole")
+    config = train.TrainConfig(num_envs=num_envs, rollout_length=rollout_length, num_iterations=1, eval_every=1,
+                               hidden_size=16, fisher_fraction=fisher_fraction, **methods.method_switches("rl+lstm"))
+    mesh = train.make_mesh(devices)
+    trainer = train.make_trainer(config, env, None, mesh=mesh)
+    state = jax.jit(trainer.init)(jax.random.key(0))
+    shardings = train.state_shardings(state, mesh)
+    state = jax.device_put(state, shardings)
+    hlo = jax.jit(trainer.iteration, in_shardings=(shardings, None)).lower(state, trainer.expert).compile().as_text()
+    return dict(sorted(Counter(re.findall(r"= (f32\[[0-9,]+\])\{[0-9,]*\} dot\(", hlo)).items()))
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--out", default=None)
+    args = parser.parse_args(argv)
+    devices = jax.device_count()
+    rows = [{"fisher_fraction": f, "devices": devices, "num_envs": 64, "rollout_length": 10,
+             "dot_output_shapes": dot_shapes(f, devices)} for f in (1.0, 0.25)]
+    for r in rows:
+        print(r["fisher_fraction"], r["dot_output_shapes"])
+    out = args.out or f"benchmarks/results/sharded_shapes_{device_slug()}.json"
+    print(f"wrote {write_results(out, rows)}")
+
+
+if __name__ == "__main__":
+    main()
