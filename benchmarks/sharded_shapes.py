@@ -1,14 +1,14 @@
 """Which matrix products of the sharded training program run per device and which run whole on
-every device: the output shapes of every `dot` in the compiled iteration over a mesh of N devices.
+every device, and what crosses devices: the output shapes of every `dot` and the count of each
+collective op in the compiled iteration over a mesh of N devices.
 
     XLA_FLAGS=--xla_force_host_platform_device_count=2 python benchmarks/sharded_shapes.py
 
 rl+lstm on cartpole (64 envs x 10 steps, hidden 16, so 32 envs per device on 2 devices), with the
-Fisher over all envs and over a quarter. A product over a device's share has 32 (one LSTM step) or
-320 (all its steps) rows; one over 64, 16 or 160 rows works on the whole batch, the 16 kept envs or
-a value-fit minibatch of all 640 rows, replicated. Results to
-`benchmarks/results/sharded_shapes_<device>.json`. No timing: the shapes are the program's.
-"""
+Fisher over all envs and over a quarter. A product over a device's share has 32 (one LSTM step), 320
+(all its steps), 80 (a value-fit minibatch of its rows) or, at a quarter, 8 or 80 rows (its kept
+envs); one over 64, 160 or 16 rows would work on the whole batch, replicated. Results to
+`benchmarks/results/sharded_shapes_<device>.json`. No timing: the shapes are the program's."""
 
 from __future__ import annotations
 
@@ -26,8 +26,8 @@ from benchmarks.common import device_slug, write_results  # noqa: E402
 from simile_jax import envs, methods, train  # noqa: E402
 
 
-def dot_shapes(fisher_fraction: float, devices: int, num_envs: int = 64, rollout_length: int = 10) -> dict:
-    """`{"f32[32,64]": count, ...}`: output shapes of the compiled iteration's dots."""
+def compiled_iteration(fisher_fraction: float, devices: int, num_envs: int = 64, rollout_length: int = 10) -> str:
+    """The compiled iteration's HLO text."""
     env = envs.make("cartpole")
     config = train.TrainConfig(num_envs=num_envs, rollout_length=rollout_length, num_iterations=1, eval_every=1,
                                hidden_size=16, fisher_fraction=fisher_fraction, **methods.method_switches("rl+lstm"))
@@ -36,8 +36,20 @@ def dot_shapes(fisher_fraction: float, devices: int, num_envs: int = 64, rollout
     state = jax.jit(trainer.init)(jax.random.key(0))
     shardings = train.state_shardings(state, mesh)
     state = jax.device_put(state, shardings)
-    hlo = jax.jit(trainer.iteration, in_shardings=(shardings, None)).lower(state, trainer.expert).compile().as_text()
+    return jax.jit(trainer.iteration, in_shardings=(shardings, None)).lower(state, trainer.expert).compile().as_text()
+
+
+def dot_shapes(hlo: str) -> dict:
+    """`{"f32[32,64]": count, ...}`: output shapes of the dots of compiled HLO text."""
     return dict(sorted(Counter(re.findall(r"= (f32\[[0-9,]+\])\{[0-9,]*\} dot\(", hlo)).items()))
+
+
+COLLECTIVES = ("all-gather", "all-reduce", "all-to-all", "collective-permute", "reduce-scatter")
+
+
+def collective_counts(hlo: str) -> dict:
+    """`{"all-reduce": count, ...}`: the cross-device ops of compiled HLO text (`-start` forms counted once)."""
+    return {op: len(re.findall(rf" {op}(?:-start)?\(", hlo)) for op in COLLECTIVES}
 
 
 def main(argv=None):
@@ -45,10 +57,13 @@ def main(argv=None):
     parser.add_argument("--out", default=None)
     args = parser.parse_args(argv)
     devices = jax.device_count()
-    rows = [{"fisher_fraction": f, "devices": devices, "num_envs": 64, "rollout_length": 10,
-             "dot_output_shapes": dot_shapes(f, devices)} for f in (1.0, 0.25)]
+    rows = []
+    for f in (1.0, 0.25):
+        hlo = compiled_iteration(f, devices)
+        rows.append({"fisher_fraction": f, "devices": devices, "num_envs": 64, "rollout_length": 10,
+                     "dot_output_shapes": dot_shapes(hlo), "collectives": collective_counts(hlo)})
     for r in rows:
-        print(r["fisher_fraction"], r["dot_output_shapes"])
+        print(r["fisher_fraction"], r["collectives"], r["dot_output_shapes"])
     out = args.out or f"benchmarks/results/sharded_shapes_{device_slug()}.json"
     print(f"wrote {write_results(out, rows)}")
 

@@ -45,22 +45,21 @@ def batch_stats(x: jax.Array, mask: jax.Array | None = None, dtype=jnp.float32) 
     x = jnp.asarray(x)
     if x.ndim < 1:
         raise ValueError(f"batch_stats: x must have a trailing feature axis [..., D]; got shape {x.shape}")
-    size = x.shape[-1]
-    rows = x.reshape(-1, size).astype(dtype)
+    x = x.astype(dtype)
+    lead = tuple(range(x.ndim - 1))  # reduced in place, not flattened: a batch split over devices stays split
     if mask is None:
-        valid = jnp.ones(rows.shape[:1], bool)
+        valid = jnp.ones(x.shape[:-1], bool)
     else:
         mask = jnp.asarray(mask)
         if mask.shape != x.shape[:-1]:
             raise ValueError(f"batch_stats: mask shape {mask.shape} must equal x.shape[:-1] = {x.shape[:-1]}")
-        valid = mask.reshape(-1).astype(bool)
-    rows = jnp.where(valid[:, None], rows, 0.0)  # garbage (even NaN) in masked rows cannot leak
-    weight = valid.astype(dtype)
-    count = jnp.sum(weight)
+        valid = mask.astype(bool)
+    x = jnp.where(valid[..., None], x, 0.0)  # garbage (even NaN) in masked rows cannot leak
+    count = jnp.sum(valid.astype(dtype))
     safe_count = jnp.maximum(count, 1.0)
-    mean = jnp.sum(rows, axis=0) / safe_count
-    centred = jnp.where(valid[:, None], rows - mean, 0.0)
-    var = jnp.sum(centred * centred, axis=0) / safe_count
+    mean = jnp.sum(x, axis=lead) / safe_count
+    centred = jnp.where(valid[..., None], x - mean, 0.0)
+    var = jnp.sum(centred * centred, axis=lead) / safe_count
     return RunningStats(count=count, mean=mean, var=var)
 
 

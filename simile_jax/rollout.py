@@ -117,11 +117,21 @@ def rollout(
     return jax.lax.scan(body, state, jax.random.split(key, num_steps))
 
 
-def select_envs(indices: jax.Array, carry, time_major):
-    """The envs `indices` [K] of a rollout: `carry` (leaves `[B, ...]`) and `time_major` (leaves
-    `[T, B, ...]`) cut to `K` envs, each kept env's carry still beside its own sequence."""
-    carry = jax.tree.map(lambda x: jnp.take(x, indices, axis=0), carry)
-    return carry, jax.tree.map(lambda x: jnp.take(x, indices, axis=1), time_major)
+def select_envs(offsets: jax.Array, carry, time_major, blocks: int = 1):
+    """The envs at `offsets` [K] of each of `blocks` equal contiguous blocks of a rollout's env axis
+    (`blocks * K` envs, block-major; `blocks=1`: the envs `offsets`): `carry` (leaves `[B, ...]`) and
+    `time_major` (leaves `[T, B, ...]`) cut to them, each kept env's carry still beside its own
+    sequence. With the env axis split over devices in whole blocks, each device keeps its own envs."""
+
+    def take(x, axis):
+        shape = x.shape[:axis] + (blocks, x.shape[axis] // blocks) + x.shape[axis + 1:]
+        kept = jnp.take(x.reshape(shape), offsets, axis=axis + 1)
+        return kept.reshape(x.shape[:axis] + (blocks * offsets.shape[0],) + x.shape[axis + 1:])
+
+    if blocks < 1 or any(x.shape[a] % blocks for a, tree in ((0, carry), (1, time_major))
+                         for x in jax.tree.leaves(tree)):
+        raise ValueError(f"select_envs: blocks ({blocks}) must be >= 1 and divide the env axis")
+    return jax.tree.map(lambda x: take(x, 0), carry), jax.tree.map(lambda x: take(x, 1), time_major)
 
 
 def mean_completed_return(traj: Trajectory) -> tuple[jax.Array, jax.Array]:

@@ -33,6 +33,7 @@ Methods (`config.method`): `"rl"` trains on the environment's true reward (exper
 from __future__ import annotations
 
 import dataclasses
+import math
 from typing import Any
 
 import flax.struct
@@ -288,7 +289,8 @@ def make_trainer(config: TrainConfig, env, demos=None, mesh: jax.sharding.Mesh |
     trpo_config = trpo.TRPOConfig(max_kl=cfg.max_kl, cg_iters=cfg.cg_iters, cg_damping=cfg.cg_damping,
                                   backtrack_iters=cfg.backtrack_iters)
     B, T = cfg.num_envs, cfg.rollout_length
-    fisher_envs = fisher_env_count(cfg.fisher_fraction, B)
+    fisher_envs, fisher_env_blocks = fisher_env_count(cfg.fisher_fraction, B), fisher_blocks(cfg.fisher_fraction, B)
+    value_row_blocks = value_blocks(B, T, cfg.value_minibatches)
     dist = policy.distribution
 
     learner = None
@@ -381,9 +383,10 @@ def make_trainer(config: TrainConfig, env, demos=None, mesh: jax.sharding.Mesh |
             return surrogate_of(d), mean_kl_of(d)
 
         carry_f, sequences_f = start_carry, (obs_n, traj.prev_action, traj.reset, old_dist)
-        if fisher_envs < B:  # the Fisher of a random subset of whole env sequences
-            kept = jax.random.permutation(jax.random.fold_in(key_value, 1), B)[:fisher_envs]
-            carry_f, sequences_f = rollout.select_envs(kept, carry_f, sequences_f)
+        if fisher_envs < B:  # the Fisher of whole env sequences, the same random places in each block
+            per_block = fisher_envs // fisher_env_blocks
+            offsets = jax.random.permutation(jax.random.fold_in(key_value, 1), B // fisher_env_blocks)[:per_block]
+            carry_f, sequences_f = rollout.select_envs(offsets, carry_f, sequences_f, fisher_env_blocks)
         obs_f, prev_action_f, reset_f, old_dist_f = sequences_f
 
         def fisher_dist_params_of(params):
@@ -397,7 +400,7 @@ def make_trainer(config: TrainConfig, env, demos=None, mesh: jax.sharding.Mesh |
         with jax.named_scope("value_fit"):
             value_params, value_opt_state, value_loss = trpo.value_regression(
                 value_net.apply, value_opt, state.value_params, state.value_opt_state,
-                obs_n, targets, key_value, cfg.value_epochs, cfg.value_minibatches)
+                obs_n, targets, key_value, cfg.value_epochs, cfg.value_minibatches, blocks=value_row_blocks)
         true_return, episodes = rollout.mean_completed_return(traj)
         metrics.update({
             "true_return": true_return,
@@ -415,7 +418,7 @@ def make_trainer(config: TrainConfig, env, demos=None, mesh: jax.sharding.Mesh |
             policy_params=policy_params,
             value_params=value_params,
             value_opt_state=value_opt_state,
-            obs_stats=normalizer.update_stats(stats, traj.obs.reshape(T * B, -1)),
+            obs_stats=normalizer.update_stats(stats, traj.obs),
             classifier_state=classifier_state,
             rollout_state=rollout_state,
             key=key,
@@ -471,9 +474,40 @@ def policy_windows(obs: jax.Array, action: jax.Array, reset: jax.Array, window: 
                                     mask=jnp.ones(reset.shape, jnp.float32))
 
 
+LOCAL_DEVICES = 8  # per-env sampling stays on each device, and alike, for any device count dividing this
+
+
+def block_counts(num_envs: int) -> list[int]:
+    """Into how many equal contiguous blocks of envs the iteration's per-env sampling (the Fisher's
+    envs, the value fit's minibatch rows) may cut the batch, to draw from each block alike: the
+    divisors of `gcd(num_envs, LOCAL_DEVICES)`, ascending.
+
+    A mesh of N devices with N dividing the count used holds whole blocks on each device, so every
+    device draws its share from its own envs, and the draws are the same for each such N
+    (docs/devices.md)."""
+    most = math.gcd(num_envs, LOCAL_DEVICES)
+    return [g for g in range(1, most + 1) if most % g == 0]
+
+
+def fisher_blocks(fraction: float, num_envs: int) -> int:
+    """Blocks of envs (`block_counts`) the Fisher's envs are drawn from: the most that each keep
+    at least one env."""
+    return max(g for g in block_counts(num_envs) if g <= max(1.0, float(fraction) * num_envs))
+
+
 def fisher_env_count(fraction: float, num_envs: int) -> int:
-    """Envs whose steps enter the Fisher-vector products: `fraction` of `num_envs`, at least 1."""
-    return max(1, min(num_envs, round(float(fraction) * num_envs)))
+    """Envs whose steps enter the Fisher-vector products: about `fraction` of `num_envs`, the same
+    number from each of `fisher_blocks` blocks (at least one each; all envs at `fraction=1`)."""
+    blocks = fisher_blocks(fraction, num_envs)
+    per_block = num_envs // blocks
+    return blocks * max(1, min(per_block, round(float(fraction) * per_block)))
+
+
+def value_blocks(num_envs: int, rollout_length: int, num_minibatches: int) -> int:
+    """Blocks of envs (`block_counts`) the value fit's minibatch rows are drawn from: the most whose
+    `rollout_length * num_envs / blocks` rows each split evenly into the minibatches."""
+    rows = num_envs * rollout_length
+    return max(g for g in block_counts(num_envs) if (rows // g) % num_minibatches == 0)
 
 
 def count_nonfinite(tree) -> jax.Array:

@@ -331,6 +331,7 @@ def value_regression(
     epochs: int,
     num_minibatches: int,
     mask: jax.Array | None = None,
+    blocks: int = 1,
 ) -> tuple[Params, optax.OptState, jax.Array]:
     """Fit ``value_apply(params, obs_rows) -> [M]`` to ``targets`` by minibatch MSE with ``optimizer``.
 
@@ -345,13 +346,19 @@ def value_regression(
         ``num_minibatches`` minibatches of ``N // num_minibatches`` rows (the remainder of that
         permutation is skipped this epoch).
       mask: optional ``[*L]`` bool / 0-1 weights of valid rows; the loss is the masked mean.
+      blocks: static int dividing ``L[-1]`` (the env axis ``B``): the rows are drawn alike from
+        ``blocks`` equal contiguous blocks of that axis, one permutation of a block's ``N / blocks``
+        rows per epoch serving every block, so each minibatch takes ``N // (blocks *
+        num_minibatches)`` rows from each block. With the env axis split over devices in whole
+        blocks, each device gathers its minibatch rows from its own envs, and the rows drawn do not
+        depend on how many devices there are. ``blocks=1`` is one permutation of all ``N`` rows.
 
     Returns:
       ``(value_params, opt_state, loss)`` with ``loss`` the (valid-row weighted) mean of the
       minibatch losses of the last epoch, each measured before its update.
 
-    Jittable with ``value_apply``, ``optimizer``, ``epochs``, ``num_minibatches`` static (closed over or
-    ``static_argnames``).
+    Jittable with ``value_apply``, ``optimizer``, ``epochs``, ``num_minibatches``, ``blocks`` static (closed
+    over or ``static_argnames``).
     """
     epochs = int(epochs)
     num_minibatches = int(num_minibatches)
@@ -366,19 +373,29 @@ def value_regression(
         raise ValueError(f"value_regression: mask shape {jnp.shape(mask)} must equal targets.shape {lead}")
     if epochs < 1 or num_minibatches < 1:
         raise ValueError(f"value_regression: epochs ({epochs}) and num_minibatches ({num_minibatches}) >= 1")
+    blocks = int(blocks)
+    if blocks < 1 or (blocks > 1 and (not lead or lead[-1] % blocks)):
+        raise ValueError(f"value_regression: blocks ({blocks}) must be >= 1 and divide the env axis (targets.shape "
+                         f"{lead}, last dim)")
     n = 1
     for d in lead:
         n *= d
-    if n < num_minibatches:
-        raise ValueError(f"value_regression: {n} rows cannot fill {num_minibatches} minibatches")
-    batch = n // num_minibatches
-    obs_rows = obs.reshape((n,) + obs.shape[len(lead) :])
-    target_rows = targets.reshape(n)
-    weight_rows = (
-        jnp.ones((n,), target_rows.dtype)
-        if mask is None
-        else jnp.asarray(mask).reshape(n).astype(target_rows.dtype)
-    )
+    per_block = n // blocks
+    if per_block < num_minibatches:
+        raise ValueError(f"value_regression: {n} rows in {blocks} block(s) cannot fill {num_minibatches} minibatches")
+    batch = per_block // num_minibatches  # rows of each block in each minibatch
+
+    def as_blocks(x):
+        """``[*L, ...] -> [blocks, N / blocks, ...]``, block ``g`` holding envs ``g B / blocks ..`` of every
+        leading index."""
+        width = lead[-1] if lead else 1
+        x = jnp.asarray(x).reshape((n // width, blocks, width // blocks) + x.shape[len(lead):])
+        return jnp.moveaxis(x, 1, 0).reshape((blocks, per_block) + x.shape[3:])
+
+    obs_rows = as_blocks(obs)
+    target_rows = as_blocks(targets)
+    weight_rows = as_blocks(
+        jnp.ones(lead, targets.dtype) if mask is None else jnp.asarray(mask).astype(targets.dtype))
 
     def loss_fn(p, o, t, w):
         v = value_apply(p, o)
@@ -387,17 +404,20 @@ def value_regression(
         err = jnp.reshape(v, t.shape) - t
         return jnp.sum(w * err * err) / jnp.maximum(jnp.sum(w), 1.0)
 
+    def rows(x, idx):  # the minibatch's rows of every block, block-major: [blocks * batch, ...]
+        return x[:, idx].reshape((blocks * batch,) + x.shape[2:])
+
     def minibatch(carry, idx):
         p, s = carry
-        w = weight_rows[idx]
-        loss, grads = jax.value_and_grad(loss_fn)(p, obs_rows[idx], target_rows[idx], w)
+        w = rows(weight_rows, idx)
+        loss, grads = jax.value_and_grad(loss_fn)(p, rows(obs_rows, idx), rows(target_rows, idx), w)
         updates, s = optimizer.update(grads, s, p)
         p = optax.apply_updates(p, updates)
         count = jnp.sum(w)
         return (p, s), (loss * count, count)
 
     def epoch(carry, key_epoch):
-        perm = jax.random.permutation(key_epoch, n)[: batch * num_minibatches]
+        perm = jax.random.permutation(key_epoch, per_block)[: batch * num_minibatches]
         carry, (weighted, counts) = lax.scan(minibatch, carry, perm.reshape(num_minibatches, batch))
         return carry, jnp.sum(weighted) / jnp.maximum(jnp.sum(counts), 1.0)
 

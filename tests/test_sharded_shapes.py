@@ -1,6 +1,7 @@
-"""benchmarks/sharded_shapes.py on two forced CPU devices: the shapes docs/devices.md quotes (per-device
-LSTM steps of 32 envs; the value fit's minibatches of the whole batch and, with the Fisher on a quarter,
-its 16 kept envs on every device). When those stages are drawn per device, this test changes with the docs."""
+"""benchmarks/sharded_shapes.py on two forced CPU devices: the shapes docs/devices.md quotes. Every
+product works on a device's share: LSTM steps of its 32 envs, value-fit minibatches of its 80 rows
+(of 160), and with the Fisher on a quarter its 8 kept envs (of 16); no array of the rollout is
+gathered whole."""
 
 import json
 import os
@@ -19,6 +20,9 @@ def test_shapes_on_two_forced_cpu_devices(tmp_path):
     full, quarter = json.loads(out.read_text())["results"]
     assert (full["fisher_fraction"], quarter["fisher_fraction"], full["devices"]) == (1.0, 0.25, 2)
     for row in (full, quarter):
-        assert "f32[32,64]" in row["dot_output_shapes"]  # an LSTM step over a device's 32 envs
-        assert "f32[160,16]" in row["dot_output_shapes"]  # the value fit over a whole-batch minibatch
-    assert "f32[16,64]" in quarter["dot_output_shapes"] and "f32[16,64]" not in full["dot_output_shapes"]
+        shapes = row["dot_output_shapes"]
+        assert "f32[32,64]" in shapes  # an LSTM step over a device's 32 envs
+        assert "f32[80,16]" in shapes and "f32[160,16]" not in shapes  # the value fit on a device's rows
+        assert row["collectives"]["all-gather"] == 0 and row["collectives"]["all-reduce"] > 0
+    assert "f32[8,64]" in quarter["dot_output_shapes"]  # an LSTM step of the Fisher over a device's 8 kept envs
+    assert "f32[16,64]" not in quarter["dot_output_shapes"] and "f32[160,64]" not in quarter["dot_output_shapes"]

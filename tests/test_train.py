@@ -129,6 +129,19 @@ def test_bad_configs_are_refused(env, demos, change, message):
         train.make_trainer(small_config(**change), env, demos)
 
 
+def test_sampling_blocks():
+    """The blocks per-env sampling draws from divide gcd(B, 8) (so any 1, 2, 4 or 8 devices holding
+    B envs hold whole blocks); the Fisher keeps an env of each, the value fit fills each minibatch."""
+    assert train.block_counts(16384) == [1, 2, 4, 8] and train.block_counts(12) == [1, 2, 4]
+    assert train.block_counts(7) == [1]
+    assert [train.fisher_blocks(0.25, 8), train.fisher_env_count(0.25, 8)] == [2, 2]  # 2 blocks of 4, 1 each
+    assert [train.fisher_blocks(0.1, 16384), train.fisher_env_count(0.1, 16384)] == [8, 1640]  # 205 of 2048
+    assert [train.fisher_blocks(1.0, 12), train.fisher_env_count(1.0, 12)] == [4, 12]
+    assert train.fisher_env_count(0.01, 8) == 1
+    assert train.value_blocks(64, 10, 4) == 8 and train.value_blocks(6, 5, 3) == 2
+    assert train.value_blocks(8, 1, 2) == 4  # 8 rows: 4 blocks of 2, one row per minibatch each
+
+
 def test_fisher_fraction_keeps_the_trust_region(env, demos):
     """A Fisher from a quarter of the envs (2 of 8) still gives steps that the full-batch line search
     accepts within the KL bound, for the LSTM policy and the MLP; the full default is unchanged."""

@@ -555,3 +555,53 @@ def test_value_regression_shape_errors():
         trpo.value_regression(
             value.apply, opt, params, opt.init(params), obs, targets, jax.random.key(0), 1, 1000
         )
+
+
+def test_value_regression_blocks_draw_each_block_alike():
+    """With `blocks=G` each minibatch holds the rows at the same permuted places of every block of
+    B / G envs: the same updates as plain SGD over minibatches built by hand in a Python loop. At
+    `blocks=1` the places are one permutation of all rows, as before blocks existed."""
+    T, B, D, G, M = 3, 8, 2, 4, 2
+    obs = jax.random.normal(jax.random.key(30), (T, B, D))
+    targets = obs[..., 0] - 2.0 * obs[..., 1] + 1.0
+    apply = lambda p, o: o @ p["w"] + p["b"]
+    params = {"w": jnp.zeros(D), "b": jnp.zeros(())}
+    opt = optax.sgd(0.1)
+    key = jax.random.key(31)
+    for blocks in (1, G):
+        fitted, _, _ = trpo.value_regression(apply, opt, params, opt.init(params), obs, targets, key, 2, M,
+                                             blocks=blocks)
+        width = B // blocks
+        ref = {k: np.asarray(v, np.float64) for k, v in params.items()}
+        obs_np, targets_np = np.asarray(obs, np.float64), np.asarray(targets, np.float64)
+        for key_epoch in jax.random.split(key, 2):
+            perm = np.asarray(jax.random.permutation(key_epoch, T * width))
+            per_minibatch = T * width // M
+            for m in range(M):
+                rows = [(p // width, g * width + p % width) for g in range(blocks)
+                        for p in perm[m * per_minibatch:(m + 1) * per_minibatch]]
+                o = np.array([obs_np[t, b] for t, b in rows])
+                err = o @ ref["w"] + ref["b"] - np.array([targets_np[t, b] for t, b in rows])
+                ref = {"w": ref["w"] - 0.1 * 2 * o.T @ err / len(rows), "b": ref["b"] - 0.1 * 2 * err.mean()}
+        np.testing.assert_allclose(fitted["w"], ref["w"], rtol=1e-5, atol=1e-6)
+        np.testing.assert_allclose(fitted["b"], ref["b"], rtol=1e-5, atol=1e-6)
+    with pytest.raises(ValueError, match="divide the env axis"):
+        trpo.value_regression(apply, opt, params, opt.init(params), obs, targets, key, 1, M, blocks=3)
+
+
+def test_select_envs_in_blocks():
+    """`blocks=G`: the same places `offsets` in each of G blocks of B / G envs, carry beside sequence."""
+    from simile_jax import rollout
+
+    T, B = 2, 6
+    carry = jnp.arange(B * 3.0).reshape(B, 3)
+    seq = jnp.arange(T * B * 1.0).reshape(T, B)
+    offsets = jnp.array([2, 0])
+    c, s = rollout.select_envs(offsets, carry, seq, blocks=2)
+    envs = [2, 0, 5, 3]
+    np.testing.assert_array_equal(c, carry[jnp.array(envs)])
+    np.testing.assert_array_equal(s, seq[:, jnp.array(envs)])
+    c1, s1 = rollout.select_envs(offsets, carry, seq)
+    np.testing.assert_array_equal(c1, carry[offsets])
+    with pytest.raises(ValueError, match="divide the env axis"):
+        rollout.select_envs(offsets, carry, seq, blocks=4)
