@@ -227,7 +227,8 @@ def test_fvp_project_policies_match_hessian(kind, discrete):
 
 def test_fisher_of_env_subsets_averages_to_the_full_fisher():
     """`fisher_fraction < 1` (train.py) takes the Fisher of K of B whole env sequences from their start
-    carries (`rollout.select_envs`); over all K-subsets those products average to the full batch's.
+    carries (`rollout.select_envs`); over all K-subsets those products average to the full batch's, and
+    so they do over the subsets of K / 2 places taken alike in each half of the envs (`blocks=2`).
     With random start carries and no reset at t = 0, a carry paired with another env's sequence
     would break the equality."""
     import itertools
@@ -255,13 +256,14 @@ def test_fisher_of_env_subsets_averages_to_the_full_fisher():
         return ravel_pytree(trpo.make_gauss_newton_fvp(outputs_fn, kl, params, 0.1)(v))[0]
 
     full = fvp_of(carry, obs, prev_action, reset, old)
-    subsets = [jnp.array(s) for s in itertools.combinations(range(B), K)]
-    means = []
-    for kept in subsets:
-        c, (o, pa, r, d) = rollout.select_envs(kept, carry, (obs, prev_action, reset, old))
-        means.append(fvp_of(c, o, pa, r, d))
-    np.testing.assert_allclose(np.mean(means, axis=0), full, rtol=2e-4, atol=1e-6)
-    assert not np.allclose(means[0], full, rtol=1e-2), "one subset alone should not give the full product"
+    for blocks in (1, 2):  # K of all B envs; K / 2 at the same places of each half (train.py's blocks)
+        subsets = [jnp.array(s) for s in itertools.combinations(range(B // blocks), K // blocks)]
+        means = []
+        for kept in subsets:
+            c, (o, pa, r, d) = rollout.select_envs(kept, carry, (obs, prev_action, reset, old), blocks)
+            means.append(fvp_of(c, o, pa, r, d))
+        np.testing.assert_allclose(np.mean(means, axis=0), full, rtol=2e-4, atol=1e-6)
+        assert not np.allclose(means[0], full, rtol=1e-2), "one subset alone should not give the full product"
 
 
 # ---------------------------------------------------------------------------------------------
