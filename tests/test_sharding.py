@@ -9,8 +9,9 @@ GAIL+SIMILE run on one device meanwhile and compares.
 Not bitwise: every mean over the batch (classifier and TRPO gradients, Fisher-vector products, KL,
 advantages' normalisation, value regression, normaliser moments) becomes per-device partial sums
 and an all-reduce, another order of float additions; TRPO's conjugate gradient and line search
-amplify the 1e-7 rounding. Measured after 4 iterations: at most 1.9e-5 of a leaf's largest
-magnitude (policy parameters; the envs' own states equal bitwise); the bound is 10x that.
+amplify the 1e-7 rounding. Measured after 4 iterations: at most 4.0e-5 of a leaf's largest
+magnitude (the policy head's kernel; 1.9e-5 before the value fit and Fisher drew from blocks of
+envs, commit 2c1624b; the envs' own states and the evaluation returns equal); the bound is 5x that.
 """
 
 import os
