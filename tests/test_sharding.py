@@ -9,9 +9,10 @@ GAIL+SIMILE run on one device meanwhile and compares.
 Not bitwise: every mean over the batch (classifier and TRPO gradients, Fisher-vector products, KL,
 advantages' normalisation, value regression, normaliser moments) becomes per-device partial sums
 and an all-reduce, another order of float additions; TRPO's conjugate gradient and line search
-amplify the 1e-7 rounding. Measured after 4 iterations: at most 4.0e-5 of a leaf's largest
+amplify the 1e-7 rounding. Measured after 4 iterations: at most 3.7e-5 of a leaf's largest
 magnitude (the policy head's kernel; 1.9e-5 before the value fit and Fisher drew from blocks of
-envs, commit 2c1624b; the envs' own states and the evaluation returns equal); the bound is 5x that.
+envs, commit 2c1624b; the envs' own states and the evaluation returns equal; `pytest -rP` prints
+it); the bound is 5x that.
 """
 
 import os
@@ -47,13 +48,16 @@ def test_four_devices_equal_one_device(tmp_path):
     assert child.returncode == 0, text[-4000:]
     four = np.load(out)
     assert sorted(four.files) == sorted(one)
+    worst = 0.0
     for name, a in one.items():
         b = four[name]
         assert a.shape == b.shape and a.dtype == b.dtype, name
         if a.dtype.kind == "f" and a.size:
             assert np.max(np.abs(a - b)) <= RTOL * np.max(np.abs(a)), (name, np.max(np.abs(a - b)))
+            worst = max(worst, float(np.max(np.abs(a - b)) / max(float(np.max(np.abs(a))), 1e-30)))
         else:  # keys, counters, flags
             np.testing.assert_array_equal(a, b, err_msg=name)
+    print(f"largest difference: {worst:.2g} of a leaf's largest magnitude")  # shown by pytest -rP
 
 
 def test_state_shardings_split_rollout_leaves_only():
