@@ -48,16 +48,17 @@ def test_four_devices_equal_one_device(tmp_path):
     assert child.returncode == 0, text[-4000:]
     four = np.load(out)
     assert sorted(four.files) == sorted(one)
-    worst = 0.0
+    worst, worst_leaf = 0.0, None
     for name, a in one.items():
         b = four[name]
         assert a.shape == b.shape and a.dtype == b.dtype, name
         if a.dtype.kind == "f" and a.size:
             assert np.max(np.abs(a - b)) <= RTOL * np.max(np.abs(a)), (name, np.max(np.abs(a - b)))
-            worst = max(worst, float(np.max(np.abs(a - b)) / max(float(np.max(np.abs(a))), 1e-30)))
+            ratio = float(np.max(np.abs(a - b)) / max(float(np.max(np.abs(a))), 1e-30))
+            worst, worst_leaf = max((worst, worst_leaf), (ratio, name))
         else:  # keys, counters, flags
             np.testing.assert_array_equal(a, b, err_msg=name)
-    print(f"largest difference: {worst:.2g} of a leaf's largest magnitude")  # shown by pytest -rP
+    print(f"largest difference: {worst:.2g} of {worst_leaf}'s largest magnitude")  # shown by pytest -rP
 
 
 def test_state_shardings_split_rollout_leaves_only():
