@@ -33,7 +33,7 @@ def compiled_iteration(fisher_fraction: float, devices: int, num_envs: int = 64,
     env = envs.make("cartpole")
     config = train.TrainConfig(num_envs=num_envs, rollout_length=rollout_length, num_iterations=1, eval_every=1,
                                hidden_size=16, fisher_fraction=fisher_fraction, **methods.method_switches(method))
-    demos = None if method == "rl" or method.startswith("rl+") else data.load_demos(assets.demos_path("cartpole"))
+    demos = None if method in methods.RL_SWITCHES else data.load_demos(assets.demos_path("cartpole"))
     mesh = train.make_mesh(devices)
     trainer = train.make_trainer(config, env, demos, mesh=mesh)
     state = jax.jit(trainer.init)(jax.random.key(0))
@@ -59,7 +59,9 @@ def moved_shapes(hlo: str) -> dict:
     """`{"all-gather": {"f32[10,64]": count, ...}, ...}`: the output shapes of the compiled HLO text's
     collectives other than all-reduce (all-reduces carry the means and gradient sums, whatever their size)."""
     shapes = {}
-    for op in COLLECTIVES[:1] + COLLECTIVES[2:]:
+    for op in COLLECTIVES:
+        if op == "all-reduce":
+            continue
         found = re.findall(rf"= ([a-z0-9]+\[[0-9,]*\])(?:\{{[0-9,]*\}})? {op}(?:-start)?\(", hlo)
         found += [s for group in re.findall(rf"= \(([^)]*)\) {op}(?:-start)?\(", hlo)  # tuple-shaped forms
                   for s in re.findall(r"[a-z0-9]+\[[0-9,]*\]", group)]

@@ -53,9 +53,10 @@ def test_four_devices_equal_one_device(tmp_path):
         b = four[name]
         assert a.shape == b.shape and a.dtype == b.dtype, name
         if a.dtype.kind == "f" and a.size:
-            assert np.max(np.abs(a - b)) <= RTOL * np.max(np.abs(a)), (name, np.max(np.abs(a - b)))
-            ratio = float(np.max(np.abs(a - b)) / max(float(np.max(np.abs(a))), 1e-30))
-            worst, worst_leaf = max((worst, worst_leaf), (ratio, name))
+            diff, scale = float(np.max(np.abs(a - b))), float(np.max(np.abs(a)))
+            assert diff <= RTOL * scale, (name, diff)
+            if diff > worst * scale:
+                worst, worst_leaf = diff / scale, name
         else:  # keys, counters, flags
             np.testing.assert_array_equal(a, b, err_msg=name)
     print(f"largest difference: {worst:.2g} of {worst_leaf}'s largest magnitude")  # shown by pytest -rP
