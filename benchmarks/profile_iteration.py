@@ -150,8 +150,8 @@ def profile(method: str, fisher_fraction: float, args) -> dict:
     if device_pids(events):
         row["unattributed_kernels"] = unattributed_names(events, stages)
     elif total < 0.5 * 1000 * wall:
-        # seen on the CPU at 150 profiled iterations (--iterations 30): the ops summed to 15-20% of the wall
-        # time, where 15 iterations sum to more than it; the trace had lost events
+        # seen on the CPU at 150 profiled iterations (--iterations 30): the ops summed to 16% of the wall
+        # time (results/profile_iteration_cpu_trace_lost.json), where 15 iterations sum to more than it
         row["trace_incomplete"] = True
         print(f"warning: {method}: the traced ops sum to {total:.1f} ms per iteration, under half the "
               f"{1000 * wall:.1f} ms wall time; the trace has lost events. Profile fewer iterations "
