@@ -52,14 +52,20 @@ def to_sequences(demos, stats: normalizer.RunningStats) -> Sequences:
     return Sequences(obs, action, prev_action, reset, mask)
 
 
+def draw_steps(key, mask: jax.Array, batch_size: int) -> jax.Array:
+    """`[batch_size]` flat indices into `mask` (`[T, K]`, 1 on real steps), uniform over the real steps,
+    with replacement."""
+    flat_mask = mask.reshape(-1)
+    return jax.random.choice(key, flat_mask.shape[0], (batch_size,), p=flat_mask / flat_mask.sum())
+
+
 def minibatch_nll(policy, params, seq: Sequences, key, batch_size: int):
     """Mean NLL of a feed-forward `policy` on `batch_size` real steps of `seq`, drawn uniformly with replacement.
 
     Only the drawn steps go through the network (a [1, batch_size] sequence), so one step costs the
     same whatever the number of demonstrations.
     """
-    flat_mask = seq.mask.reshape(-1)
-    idx = jax.random.choice(key, flat_mask.shape[0], (batch_size,), p=flat_mask / flat_mask.sum())
+    idx = draw_steps(key, seq.mask, batch_size)
 
     def pick(x):  # [T, K, ...] -> [1, batch_size, ...]
         return x.reshape((-1,) + x.shape[2:])[idx][None]

@@ -163,6 +163,22 @@ def test_lstm_bc_nll_decreases(env, demos):
     np.testing.assert_allclose(float(fit.nll(fit.params, fit.test_seq)), curve.min(), rtol=1e-5)
 
 
+def test_draw_steps_is_uniform_over_real_steps():
+    """Over many draws: never a padded step, and each real step drawn as often as the others
+    (a chi-square test against the uniform, 1e-4 of rejecting a correct draw)."""
+    mask = np.ones((6, 4), np.float32)
+    mask[3:, 1] = 0.0
+    mask[1:, 3] = 0.0  # 6 + 3 + 6 + 1 = 16 real steps of 24
+    draws = jax.jit(jax.vmap(lambda k: bc.draw_steps(k, jnp.asarray(mask), 50)))(
+        jax.random.split(jax.random.key(0), 640))
+    counts = np.bincount(np.asarray(draws).reshape(-1), minlength=mask.size)
+    real = mask.reshape(-1) == 1
+    assert counts[~real].sum() == 0
+    expected = counts.sum() / real.sum()  # 2,000 a step
+    chi2 = np.sum((counts[real] - expected) ** 2 / expected)
+    assert chi2 < 44.3, chi2  # the 0.9999 quantile of chi-square with 15 degrees of freedom
+
+
 def test_minibatch_nll_is_the_mean_over_the_drawn_steps(env, demos):
     """The MLP's minibatch loss equals the same draw written as step counts over the whole padded sequence."""
     train_demos, _ = demos
@@ -174,8 +190,7 @@ def test_minibatch_nll_is_the_mean_over_the_drawn_steps(env, demos):
     params = policy.init(jax.random.key(3))
     key, batch = jax.random.key(4), 64
     flat_mask = seq.mask.reshape(-1)
-    idx = jax.random.choice(key, flat_mask.shape[0], (batch,), p=flat_mask / flat_mask.sum())
-    assert np.all(np.asarray(flat_mask)[np.asarray(idx)] == 1.0)
+    idx = bc.draw_steps(key, seq.mask, batch)
     counts = jnp.zeros_like(flat_mask).at[idx].add(1.0).reshape(seq.mask.shape)
 
     def weighted_nll(p):  # the draw as step counts over the whole padded sequence

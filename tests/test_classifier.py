@@ -378,11 +378,14 @@ def test_unknown_switches_raise():
         classifier.make_gail(clf, W, 1e-3, fusion_reward="sum")
 
 
-def test_irl_negative_form_is_never_positive():
+def test_irl_negative_form_is_r_max_tanh_minus_r_max():
     clf = networks.make_classifier("mlp", 4, 2, True, 4)
     learner = classifier.make_irl(clf, 3, 1e-3, r_max=2.0, reward_form="negative")
     state = learner.init(jax.random.key(0))
     obs = jax.random.normal(jax.random.key(1), (3, 5, 4)) * 10
     batch = classifier.SequenceBatch(obs, jnp.zeros((3, 5), jnp.int32), jnp.zeros((3, 5)), jnp.ones((3, 5)))
     r = np.asarray(learner.reward(state, batch))
+    h = np.asarray(clf.sequence(state.params, clf.initial_carry(5), batch.obs, batch.action, batch.reset))
+    assert np.ptp(h) > 0.1  # the scores vary, so the formula below is checked at many points
+    np.testing.assert_allclose(r, 2.0 * np.tanh(h) - 2.0, rtol=1e-5, atol=1e-6)  # r_max tanh(h) - r_max
     assert np.all(r <= 0) and np.all(r >= -4.0)

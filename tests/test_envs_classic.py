@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from simile_jax import envs
+from simile_jax.envs import base
 
 GYM_IDS = {"cartpole": "CartPole-v1", "acrobot": "Acrobot-v1", "mountaincar": "MountainCar-v0"}
 
@@ -326,6 +327,25 @@ def test_step_batch_in_groups_equals_vmapped_step(typed_key):
         a = jnp.zeros((batch,), jnp.int32)
         grouped_obs = jax.jit(lambda s, a: envs.step_batch(grouped, s, a))(s, a).obs
         np.testing.assert_array_equal(grouped_obs, jax.jit(jax.vmap(grouped.step))(s, a).obs)
+
+
+def _scan_lengths(fn, *args) -> list[int]:
+    """The lengths of the top-level scans in `fn`'s jaxpr (`lax.map` is a scan)."""
+    return [int(e.params["length"]) for e in jax.make_jaxpr(fn)(*args).jaxpr.eqns if e.primitive.name == "scan"]
+
+
+def test_step_batch_groups_and_their_layout():
+    """12 envs in chunks of 4 are stepped as one scan over 3 groups, group g holding envs g, g+3,
+    g+6, g+9; 4 and 6 envs (no larger than the chunk, not divided by it) are stepped whole."""
+    env = envs.make("cartpole", cpu_batch_chunk=4)
+    for batch, lengths in ((12, [3]), (4, []), (6, [])):
+        state = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(0), batch))
+        action = jnp.zeros((batch,), jnp.int32)
+        assert _scan_lengths(lambda s, a: envs.step_batch(env, s, a), state, action) == lengths, batch
+    x = jnp.arange(24).reshape(12, 2)
+    groups = np.asarray(base.split_groups(x, 3))
+    np.testing.assert_array_equal(groups[:, :, 0], [[0, 6, 12, 18], [2, 8, 14, 20], [4, 10, 16, 22]])
+    np.testing.assert_array_equal(base.join_groups(base.split_groups(x, 3)), x)
 
 
 def test_cpu_batch_chunk_defaults_and_errors():

@@ -55,6 +55,7 @@ def test_jit_vmap_reset_step_batch2(name):
     s1 = vstep(state, actions[0])
     s1_clipped = vstep(state, jnp.clip(actions[0], -1.0, 1.0))  # actions are clipped inside
     np.testing.assert_array_equal(s1.obs, s1_clipped.obs)
+    np.testing.assert_array_equal(s1.reward, s1_clipped.reward)  # the control cost sees the clipped action
     s2 = vstep(s1, actions[1])  # hits the 2-step time limit (or terminates): auto-reset of a Brax State
     s3 = vstep(s2, actions[2])
     assert len(traces) == 1, "jitted step traced again"

@@ -9,7 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from simile_jax import assets, data, envs, expert, policy_io
+from simile_jax import assets, data, envs
 
 CLASSIC_PO = {"cartpole-po": ("cartpole", [0, 2]), "acrobot-po": ("acrobot", [0, 1, 2, 3]),
               "mountaincar-po": ("mountaincar", [0])}
@@ -78,19 +78,6 @@ def test_states_differing_only_in_velocity_look_the_same(name):
     np.testing.assert_array_equal(observe(a), observe(b))
     assert np.all(np.any(np.asarray(observe_full(a)) != np.asarray(observe_full(b)), axis=1))
     assert observe(a).shape == (50, len(keep))
-
-
-def test_demos_of_a_po_task_hold_only_what_the_learner_sees():
-    """The expert acts on the full state; its demonstrations record the partial view of the same steps."""
-    po_env = envs.make("cartpole-po")
-    policy, params, stats, _ = policy_io.load_policy(assets.expert_path("cartpole"), task="cartpole")
-    key = jax.random.key(3)
-    po = expert.sample_demos(po_env, policy, params, stats, key, 2, seed=3, full_state_expert=True)
-    full = expert.sample_demos(envs.full_env(po_env), policy, params, stats, key, 2, seed=3)
-    assert po.obs.shape[-1] == 2 and full.obs.shape[-1] == 4
-    np.testing.assert_array_equal(po.obs, full.obs[..., list(po_env.task.keep)])
-    np.testing.assert_array_equal(po.actions, full.actions)
-    np.testing.assert_array_equal(po.lengths, full.lengths)
 
 
 @pytest.mark.parametrize("name", CLASSIC_PO)

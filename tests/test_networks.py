@@ -418,13 +418,21 @@ def test_lstm_classifier_per_step_outputs_against_numpy(discrete):
     np.testing.assert_allclose(out2[:, 0], out[:, 0], **TOL)  # other envs untouched
 
 
-def test_value_net_shapes_and_rows():
+def test_value_net_against_numpy():
+    """Two tanh layers and a linear head, per row, for [T, B, O] and [rows, O] alike."""
     value = networks.make_value(OBS, HID)
     params = spread(value.init(jax.random.key(0)), 1)
     obs = normal(2, (T, B, OBS))
     v = value.apply(params, obs)
     assert v.shape == (T, B)
     np.testing.assert_allclose(value.apply(params, obs.reshape(-1, OBS)), v.reshape(-1), **TOL)
+    x = np.asarray(obs, np.float64)
+    for layer in ("Dense_0", "Dense_1"):
+        tp = params["torso"][layer]
+        x = np.tanh(x @ np.asarray(tp["kernel"], np.float64) + np.asarray(tp["bias"], np.float64))
+    ref = x @ np.asarray(params["head"]["kernel"], np.float64)[:, 0] + float(params["head"]["bias"][0])
+    assert np.ptp(ref) > 0.1
+    np.testing.assert_allclose(v, ref, **TOL)
 
 
 def test_encode_action():

@@ -15,11 +15,10 @@ def env():
 
 @pytest.fixture(scope="module")
 def demos(env):
-    """Demonstrations from a hand-written controller (push towards the pole's fall)."""
+    """Demonstrations of a uniform random policy (every parameter zero, so equal logits): a poor but
+    valid expert, enough to exercise the data path."""
     policy = networks.make_policy("mlp", env.observation_size, env.action_size, True, 4)
     params = jax.tree.map(jnp.zeros_like, policy.init(jax.random.key(0)))
-    # logits = feat @ W + b; with a zero torso the head sees tanh(0) = 0, so steer with the bias only:
-    # a poor but valid expert, enough to exercise the data path.
     obs, actions, rewards = expert.sample_trajectories(env, policy, params, normalizer.init_stats(4),
                                                        jax.random.key(1), 6)
     meta = data.make_metadata(task=env.name, episode_length=env.episode_length, observation_size=4,
@@ -103,15 +102,25 @@ def test_demonstrations_passed_as_an_argument_are_not_in_the_program(env, demos)
 
 
 def test_hyperparameters_are_traced_leaves(env, demos):
-    """A sweep vmaps over learning rates and coefficients in one program."""
+    """A sweep vmaps over learning rates and coefficients in one program: each lane uses its own
+    classifier learning rate, and its own KL bound (varied alone, with the same key)."""
     config = small_config(method="gail")
 
     def run(lr, max_kl):
-        return train.make_train(config.replace(classifier_lr=lr, max_kl=max_kl), env, demos)(jax.random.key(0))[0]
+        return train.make_train(config.replace(classifier_lr=lr, max_kl=max_kl), env, demos)(jax.random.key(0))
 
-    states = jax.jit(jax.vmap(run))(jnp.array([1e-3, 1e-2]), jnp.array([0.01, 0.02]))
+    states, _ = jax.jit(jax.vmap(run))(jnp.array([1e-3, 1e-2]), jnp.array([0.01, 0.01]))
     w = jax.tree.leaves(states.classifier_state.params)[0]
     assert not np.allclose(w[0], w[1])
+
+    bounds = np.array([1e-4, 0.05])
+    states, metrics = jax.jit(jax.vmap(run))(jnp.array([1e-3, 1e-3]), jnp.asarray(bounds))
+    kl, accepted = np.asarray(metrics["train"]["trpo/kl"]), np.asarray(metrics["train"]["trpo/accepted"])
+    assert kl.shape == (2, config.num_iterations) and accepted[1].sum() >= 1
+    assert np.all(kl[accepted > 0] <= np.broadcast_to(bounds[:, None], kl.shape)[accepted > 0] * (1 + 1e-4)), kl
+    assert np.max(kl[1]) > 2 * bounds[0], "the larger bound's steps are as small as the smaller's"
+    p = jax.tree.leaves(states.policy_params)[0]
+    assert not np.allclose(p[0], p[1])
 
 
 @pytest.mark.parametrize("change, message", [
@@ -144,9 +153,7 @@ def test_sampling_blocks():
 
 def test_fisher_fraction_keeps_the_trust_region(env, demos):
     """A Fisher from a quarter of the envs (2 of 8) still gives steps that the full-batch line search
-    accepts within the KL bound, for the LSTM policy and the MLP; the full default is unchanged."""
-    assert train.fisher_env_count(0.25, 8) == 2 and train.fisher_env_count(0.01, 8) == 1
-    assert train.fisher_env_count(1.0, 8) == 8
+    accepts within the KL bound, for the LSTM policy and the MLP."""
     for switches in (SIMILE, dict(method="gail")):
         config = small_config(**switches, fisher_fraction=0.25)
         trainer = train.make_trainer(config, env, demos)

@@ -10,7 +10,7 @@ import pytest
 from jax import lax
 from jax.flatten_util import ravel_pytree
 
-from simile_jax import trpo
+from simile_jax import networks, trpo
 
 # ---------------------------------------------------------------------------------------------
 # Helpers.
@@ -187,9 +187,6 @@ def test_fvp_gaussian_mlp_matches_hessian():
 # (mlp, discrete) is left out for time: the tiny categorical MLP above covers that path.
 @pytest.mark.parametrize("kind, discrete", [("lstm", True), ("lstm", False), ("mlp", False)])
 def test_fvp_project_policies_match_hessian(kind, discrete):
-    networks = pytest.importorskip("simile_jax.networks")
-    if not hasattr(networks, "make_policy"):
-        pytest.skip("simile_jax.networks.make_policy does not exist yet (the lead is writing it)")
     T, B, OBS_SIZE, A = 4, 3, 3, 2
     policy = networks.make_policy(kind, OBS_SIZE, A, discrete, hidden_size=4)
 
@@ -504,7 +501,6 @@ def test_trpo_info_types():
 
 
 def _value_problem():
-    networks = pytest.importorskip("simile_jax.networks")
     obs = jax.random.normal(jax.random.key(20), (16, 8, 3))  # [T, B, O]
     targets = jnp.sin(obs[..., 0]) + 0.5 * obs[..., 1] ** 2 - obs[..., 2] + 2.0  # [T, B]
     value = networks.make_value(3, hidden_size=16)

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import dataclasses
 import operator
+from functools import partial
 from typing import Any, Protocol, runtime_checkable
 
 import jax
@@ -159,15 +160,19 @@ def step_batch(env, state: EnvState, action: jax.Array) -> EnvState:
     if chunk is None or batch <= chunk or batch % chunk or jax.default_backend() != "cpu":
         return step(state, action)
     groups = batch // chunk
-
-    def split(x):  # [B, ...] -> [groups, chunk, ...], group g = envs g, g + groups, ...
-        return x.reshape((chunk, groups) + x.shape[1:]).swapaxes(0, 1)
-
-    def join(x):
-        return x.swapaxes(0, 1).reshape((batch,) + x.shape[2:])
-
+    split = partial(split_groups, groups=groups)
     out = jax.lax.map(lambda sa: step(*sa), (jax.tree.map(split, state), jax.tree.map(split, action)))
-    return jax.tree.map(join, out)
+    return jax.tree.map(join_groups, out)
+
+
+def split_groups(x: jax.Array, groups: int) -> jax.Array:
+    """[B, ...] -> [groups, B / groups, ...], group g holding envs g, g + groups, g + 2 groups, ..."""
+    return x.reshape((x.shape[0] // groups, groups) + x.shape[1:]).swapaxes(0, 1)
+
+
+def join_groups(x: jax.Array) -> jax.Array:
+    """The inverse of `split_groups`: [groups, B / groups, ...] -> [B, ...]."""
+    return x.swapaxes(0, 1).reshape((x.shape[0] * x.shape[1],) + x.shape[2:])
 
 
 def float_dtype() -> jnp.dtype:
