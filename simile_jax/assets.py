@@ -19,5 +19,7 @@ def demos_path(task: str) -> Path:
     if not path.exists():
         shipped = sorted(p.stem for p in (ASSETS / "demos").glob("*.npz"))
         raise FileNotFoundError(f"no demonstrations are shipped for {task!r} (shipped: {', '.join(shipped) or 'none'});"
-                                f" make them with `simile-jax expert` and `simile-jax demos`, then pass --demos")
+                                f" make them with `simile-jax expert` and `simile-jax demos`, then pass them with "
+                                f"--demos (train, compare) or as TASK.npz in a folder passed with --demos-dir "
+                                f"(reproduce)")
     return path

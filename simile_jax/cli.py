@@ -47,22 +47,36 @@ class _Parser(argparse.ArgumentParser):
         raise UsageError(f"{self.prog}: error: {message}")
 
 
+def _int(text) -> int:
+    try:
+        return int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be an integer, got {text!r}") from None
+
+
+def _number(text) -> float:
+    try:
+        return float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a number, got {text!r}") from None
+
+
 def _non_negative_int(text):
-    value = int(text)
+    value = _int(text)
     if value < 0:
         raise argparse.ArgumentTypeError(f"must be >= 0, got {value}")
     return value
 
 
 def _positive_int(text):
-    value = int(text)
+    value = _int(text)
     if value < 1:
         raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
     return value
 
 
 def _positive_float(text):
-    value = float(text)
+    value = _number(text)
     if not 0 < value < float("inf"):
         raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text}")
     return value
@@ -79,9 +93,17 @@ def _json_object(text):
 
 
 def _fraction(text):
-    value = float(text)
+    value = _number(text)
     if not 0 < value <= 1:
         raise argparse.ArgumentTypeError(f"must be a number in (0, 1], got {text}")
+    return value
+
+
+def _trajectories(text):
+    value = _int(text)
+    if value < 2:
+        raise argparse.ArgumentTypeError(f"must be >= 2 (the 70/30 train/test split needs two trajectories), "
+                                         f"got {value}")
     return value
 
 
@@ -110,7 +132,7 @@ def _build_parser() -> argparse.ArgumentParser:
                    help="stop training after the evaluation block that passes this many seconds; the expert is "
                         "saved as it is then (checkpointed: --resume continues toward --iterations)")
     p.add_argument("--policy", choices=["mlp", "lstm"], default="mlp")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=_non_negative_int, default=0)
     p.add_argument("--eval-episodes", type=_positive_int, default=100, help="episodes of the final evaluation")
     p.add_argument("--eval-every", type=_positive_int, default=None,
                    help="iterations between evaluations while training (default: min(10, iterations))")
@@ -126,25 +148,26 @@ def _build_parser() -> argparse.ArgumentParser:
     p.add_argument("--gym-kwargs", type=_json_object, default=None, metavar="JSON",
                    help="keyword arguments of gymnasium.make, as a JSON object, e.g. "
                         "'{\"include_cfrc_ext_in_observation\": false}' for Ant-v5")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=_non_negative_int, default=0)
     p.add_argument("--deterministic", action="store_true", help="take the mode, not a sample")
 
     p = sub.add_parser("demos", help="sample expert demonstrations")
     p.add_argument("--env", required=True)
     p.add_argument("--expert", required=True)
-    p.add_argument("--trajectories", type=_positive_int, required=True)
+    p.add_argument("--trajectories", type=_trajectories, required=True,
+                   help="K >= 2 (training splits them 70/30 by trajectory)")
     p.add_argument("--out", required=True)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=_non_negative_int, default=0)
     p.add_argument("--overwrite", action="store_true")
 
     p = sub.add_parser("train", help="imitate demonstrations with GAIL, IRL or BC")
     p.add_argument("--env", required=True)
     p.add_argument("--method", required=True, help="gail, irl or bc; or an ablation such as gail+lstm-policy")
     simile = p.add_mutually_exclusive_group()
-    simile.add_argument("--simile", dest="simile", action="store_true", default=False)
-    simile.add_argument("--no-simile", dest="simile", action="store_false")
+    simile.add_argument("--simile", dest="simile", action="store_true", default=None)
+    simile.add_argument("--no-simile", dest="simile", action="store_false", default=None)
     p.add_argument("--seeds", type=_positive_int, default=1)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=_non_negative_int, default=0)
     p.add_argument("--demos", required=True)
     p.add_argument("--out", required=True)
     p.add_argument("--iterations", type=_positive_int, default=None)
@@ -184,7 +207,7 @@ def _build_parser() -> argparse.ArgumentParser:
     p.set_defaults(section="full")
     p.add_argument("--grid", default=None, help="grid file (default experiments/table1.toml)")
     p.add_argument("--demos-dir", default=None, help="folder of TASK.npz demonstrations (default: the shipped ones)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=_non_negative_int, default=0)
     p.add_argument("--max-seconds", type=_positive_float, default=None,
                    help="stop when this many seconds have passed (a run stops after its current evaluation block, "
                         f"checkpointed) and exit with status {EXIT_UNFINISHED}; the same command goes on from there")
@@ -246,8 +269,36 @@ def _load_demos(path, env):
     return data.load_demos(path, task=env)
 
 
-def _method_name(method: str, simile: bool) -> str:
-    return method + "+simile" if simile and "+" not in method else method
+def _method_name(method: str, simile: bool | None) -> str:
+    """`method`, with `+simile` appended by `--simile`; UsageError if `--simile` or `--no-simile` goes with
+    a method that already names its variant (gail+lstm-policy, irl+simile)."""
+    if "+" in method and simile is not None:
+        raise UsageError(f"--{'' if simile else 'no-'}simile goes with a plain method (gail, irl, bc); {method!r} "
+                         f"already names its variant: drop the flag")
+    return method + "+simile" if simile else method
+
+
+# train's options that only the GAIL and IRL families use, with their defaults
+_IMITATION_ONLY = {"iterations": None, "num_envs": None, "rollout_length": None, "classifier_window": None,
+                   "fusion_reward": None, "eval_every": None, "fisher_fraction": None, "resume": False,
+                   "devices": None, "max_seconds": None, "checkpoint_every": 1, "checkpoint_envs": True}
+
+
+def _refuse_unused(args, names, why: str) -> None:
+    """UsageError naming the options among `names` (dest -> default) that were given but do nothing here."""
+    given = [name for name, default in names.items() if getattr(args, name) != default]
+    if given:
+        flags = ", ".join("--" + ("checkpoint-without-envs" if n == "checkpoint_envs" else n.replace("_", "-"))
+                          for n in given)
+        raise UsageError(f"{flags} {'does' if len(given) == 1 else 'do'} nothing {why}; leave "
+                         f"{'it' if len(given) == 1 else 'them'} out")
+
+
+def _check_iterations(iterations: int | None, eval_every: int, flag: str) -> None:
+    """UsageError, before anything is written, if `iterations` is not a multiple of `eval_every`."""
+    if iterations is not None and iterations % eval_every:
+        raise UsageError(f"--iterations ({iterations}) must be a multiple of the evaluation interval "
+                         f"({eval_every} iterations{flag}), e.g. {max(1, round(iterations / eval_every)) * eval_every}")
 
 
 def cmd_expert(args) -> None:
@@ -257,8 +308,16 @@ def cmd_expert(args) -> None:
     from simile_jax import envs, expert, methods, networks, policy_io, rollout, runner, train
 
     out = Path(args.out)
-    if (out / "policy.json").exists() and not args.resume:
-        raise UsageError(f"{out} already holds an expert; choose another --out (or --resume a run that stopped "
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"--out {out} is a file, not a folder; choose another --out")
+    if args.resume and (out / "evaluation.json").exists():
+        done = json.loads((out / "evaluation.json").read_text())
+        if done.get("iterations") == done.get("iterations_planned"):
+            raise UsageError(f"--resume: the expert in {out} has finished its {done['iterations']} iterations; "
+                             f"nothing to resume")
+    if not args.resume and out.exists() and any(out.iterdir()):
+        what = "an expert" if (out / "policy.json").exists() else "files"
+        raise UsageError(f"{out} already holds {what}; choose another --out (or --resume an expert that stopped "
                          f"at --max-seconds)")
     eval_env = envs.make(args.env)
     train_env = envs.make(args.env, **({"episode_length": args.episode_length} if args.episode_length else {}))
@@ -399,6 +458,8 @@ def cmd_demos(args) -> None:
     from simile_jax import data, envs, expert, policy_io
 
     out = Path(args.out)
+    if out.is_dir():
+        raise UsageError(f"--out {out} is a folder; name a file (such as {out / (args.env + '.npz')})")
     if out.exists() and not args.overwrite:
         raise UsageError(f"{out} exists; pass --overwrite to replace it or choose another --out")
     env = envs.make(args.env)
@@ -412,8 +473,14 @@ def cmd_demos(args) -> None:
                       "return_std": demos.metadata["expert_score_std"]}))
 
 
+def _adaboost_methods() -> list[str]:
+    from simile_jax import methods
+
+    return [m for m, switches in methods.METHOD_SWITCHES.items() if switches.get("fusion") == "adaboost"]
+
+
 def cmd_train(args) -> None:
-    from simile_jax import envs, methods, runner
+    from simile_jax import envs, methods, runner, train
 
     env = envs.make(args.env)
     demos = _load_demos(args.demos, env)
@@ -422,16 +489,20 @@ def cmd_train(args) -> None:
         raise UsageError(f"unknown method {method!r}; expected one of {', '.join(methods.METHOD_NAMES)}")
     out = Path(args.out)
     if method.startswith("bc"):
-        if args.resume:
-            raise UsageError("--resume: bc trains in one program and writes no checkpoints")
-        if args.devices is not None:
-            raise UsageError("--devices: bc trains on one device; the option is for gail and irl")
-        if args.max_seconds is not None:
-            raise UsageError("--max-seconds: bc trains in one program and cannot stop part-way")
+        _refuse_unused(args, _IMITATION_ONLY, "with bc (one program of BCConfig's optimiser steps, no checkpoints, "
+                                              "one device)")
         summary = runner.train_bc(args.env, env, demos, args.seeds, runner.prepare_output(out, args.overwrite),
-                                  simile=method == "bc+simile", seed=args.seed)
+                                  simile=method == "bc+simile", seed=args.seed, hidden_size=args.hidden_size,
+                                  eval_episodes=args.eval_episodes)
     else:
+        if args.fusion_reward is not None and methods.method_switches(method)["fusion"] != "adaboost":
+            raise UsageError(f"--fusion-reward weighs AdaBoost's per-step rewards; {method} has no AdaBoost fusion "
+                             f"(the methods with it: {', '.join(_adaboost_methods())})")
+        _check_iterations(args.iterations, args.eval_every or train.TrainConfig.eval_every, "; --eval-every")
         mesh = _check_devices(args, args.num_envs or methods.TASK_DEFAULTS[args.env].num_envs)
+        if args.resume and (out / "evaluation.json").exists():
+            raise UsageError(f"--resume: the run in {out} has finished (its evaluation.json is written); nothing "
+                             f"to resume")
         directory = _checkpoint_dir(args, out, "a training run")
         if args.max_seconds is not None and directory is None:
             raise UsageError("--max-seconds with --checkpoint-every 0 would lose the run where it stops; "
@@ -455,7 +526,7 @@ def cmd_train(args) -> None:
 
 
 def cmd_compare(args) -> None:
-    from simile_jax import assets, envs, methods, report, runner
+    from simile_jax import assets, envs, methods, report, runner, train
 
     env = envs.make(args.env)
     demos = _load_demos(args.demos or assets.demos_path(args.env), env)
@@ -463,6 +534,7 @@ def cmd_compare(args) -> None:
     for m in chosen:
         if m not in methods.METHOD_NAMES:
             raise UsageError(f"unknown method {m!r}; expected among {', '.join(methods.TABLE1_METHODS)}")
+    _check_iterations(args.iterations, train.TrainConfig.eval_every, ", which compare does not change")
     root = runner.prepare_output(Path(args.out), args.overwrite) if args.out else None
     print(f"compare on {args.env}: {', '.join(chosen)}; {args.seeds} seeds each, vmapped in one program")
     results = {}

@@ -890,6 +890,9 @@ def save_demos(path: str | os.PathLike, demos: Demos, *, overwrite: bool = False
     )
     if not overwrite and os.path.lexists(path):
         raise FileExistsError(exists_message)
+    if path.is_dir():
+        raise FileExistsError(f"save_demos: '{path}' is a folder; a demonstrations file cannot replace it, "
+                              f"choose another path")
     arrays = {
         "obs": demos.obs,
         "actions": demos.actions,

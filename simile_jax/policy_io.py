@@ -49,7 +49,9 @@ def save_policy(directory, policy_params, obs_stats, *, task: str, kind: str, hi
 def read_policy_meta(directory) -> dict:
     path = Path(directory) / POLICY_FILE
     if not path.is_file():
-        raise PolicyFileError(f"{directory} is not a policy folder: {POLICY_FILE} is missing")
+        seeds = sorted(Path(directory).glob(f"policies/seed_*/{POLICY_FILE}"))
+        hint = (f" (it holds a training run's policies: pass one of them, e.g. {seeds[0].parent})" if seeds else "")
+        raise PolicyFileError(f"{directory} is not a policy folder: {POLICY_FILE} is missing{hint}")
     try:
         meta = json.loads(path.read_text())
     except json.JSONDecodeError as err:

@@ -73,10 +73,19 @@ def load_results(root: Path) -> dict[tuple[str, str], dict]:
     """`{(task, method): summary}` of the finished runs in `root` (its index.json), each with its curve."""
     root = Path(root)
     index = root / "index.json"
+    if not root.is_dir():
+        raise FileNotFoundError(f"no results folder at {root}; pass the --out folder of `simile-jax reproduce`")
     if not index.exists():
         raise FileNotFoundError(f"{root} holds no index.json: is it a results folder of `simile-jax reproduce`?")
+    try:
+        runs = json.loads(index.read_text())["runs"]
+        if not isinstance(runs, list):
+            raise TypeError
+    except (json.JSONDecodeError, KeyError, TypeError):
+        raise ValueError(f"{index} is not an index of `simile-jax reproduce` (a JSON object whose 'runs' is a "
+                         f"list); it may have been edited by hand or cut short") from None
     results = {}
-    for run in json.loads(index.read_text())["runs"]:
+    for run in runs:
         summary = dict(run["summary"])
         curve = root / run["path"] / "eval_curve.csv"
         if curve.exists():
@@ -192,10 +201,10 @@ def efficiency_table(results) -> str:
             reach = f"{np.mean(its):.0f} ({len(its)}/{len(s['convergence']['iterations_to_90'])})" if its else \
                 f"never (0/{len(s['convergence']['iterations_to_90'])})"
             base = results.get((t, m.removesuffix("+simile"))) if m.endswith("+simile") else None
-            ratio = ""
-            if base is not None and base.get("seconds_per_iteration"):
-                ratio = f"{s['seconds_per_iteration'] / base['seconds_per_iteration']:.2f}x time / iteration"
-            lines.append(f"| {t} | {m} | {reach} | {s['seconds_per_iteration']:.3f} | {ratio} |")
+            ratio, seconds = "", s.get("seconds_per_iteration")  # None: no chunk timed (resumed after it finished)
+            if seconds and base is not None and base.get("seconds_per_iteration"):
+                ratio = f"{seconds / base['seconds_per_iteration']:.2f}x time / iteration"
+            lines.append(f"| {t} | {m} | {reach} | {'-' if seconds is None else f'{seconds:.3f}'} | {ratio} |")
     return "\n".join(lines)
 
 
@@ -395,6 +404,8 @@ def write_report(root: Path, out: Path | None = None) -> Path:
     root = Path(root)
     results = load_results(root)
     out = Path(out) if out else root / "REPORT.md"
+    if out.is_dir():
+        raise ValueError(f"--out {out} is a folder; name the markdown file (such as {out / 'REPORT.md'})")
     figures = out.parent / "figures"
     figures.mkdir(parents=True, exist_ok=True)
     parts = [f"# Results of `simile-jax reproduce` ({len(results)} runs)", "",

@@ -18,6 +18,7 @@ from __future__ import annotations
 import contextlib
 import csv
 import dataclasses
+import hashlib
 import json
 import os
 import time
@@ -66,12 +67,41 @@ def load_grid(path: Path = DEFAULT_GRID, section: str = "full") -> Grid:
     if unknown:
         raise ValueError(f"[{section}] of {path} has unknown keys {', '.join(unknown)}; expected among "
                          f"{', '.join(GRID_KEYS)}")
-    tasks, names = tuple(spec.get("tasks", ())), tuple(spec.get("methods", ()))
-    if not tasks or not names:
-        raise ValueError(f"[{section}] of {path} needs non-empty 'tasks' and 'methods'")
+    where = f"[{section}] of {path}"
+    for key in ("tasks", "methods"):
+        value = spec.get(key, [])
+        if not isinstance(value, list) or not value or not all(isinstance(v, str) for v in value):
+            example = '["cartpole", "acrobot"]' if key == "tasks" else '["gail", "gail+simile"]'
+            raise ValueError(f"{where}: {key!r} must be a non-empty list of names, such as {key} = {example}; "
+                             f"got {value!r}")
+    tasks, names = tuple(spec["tasks"]), tuple(spec["methods"])
     check(tasks, names)
     seeds = spec.get("seeds", 1)
-    per_task = {t: int(seeds[_family(t)] if isinstance(seeds, dict) else seeds) for t in tasks}
+    if isinstance(seeds, dict):
+        families = sorted({_family(t) for t in tasks})
+        if set(seeds) - {"classic", "mjx"} or set(families) - set(seeds):
+            raise ValueError(f"{where}: 'seeds' as a table must have the keys {' and '.join(families)} (the task "
+                             f"families of its tasks) among 'classic' and 'mjx'; got {', '.join(seeds) or 'none'}")
+        per_task = {t: seeds[_family(t)] for t in tasks}
+    else:
+        per_task = dict.fromkeys(tasks, seeds)
+    for t, n in per_task.items():
+        if not isinstance(n, int) or isinstance(n, bool) or n < 1:
+            raise ValueError(f"{where}: seeds must be integers >= 1; got {n!r} for {t}")
+    per_task_keys = {"iterations": _positive, "num_envs": _positive, "eval_every": _positive,
+                     "classifier_window": _positive, "fisher_fraction": _fraction}
+    for key, valid in per_task_keys.items():
+        table = spec.get(key, {})
+        if not isinstance(table, dict):
+            raise ValueError(f"{where}: {key!r} must be a table of task = value, such as {key} = "
+                             f"{{cartpole = {1 if valid is _positive else 0.1}}}; got {table!r}")
+        try:
+            check(tuple(table), ())
+        except ValueError as err:
+            raise ValueError(f"{where}, table {key!r}: {err}") from None
+        for t, v in table.items():
+            if not valid(v):
+                raise ValueError(f"{where}: {key}.{t} must be {valid.__doc__}; got {v!r}")
     shifts = {t: [dict(o) for o in spec.get("shifted", {}).get(t, [])] for t in tasks}
     for t, overrides in shifts.items():
         for o in overrides:
@@ -80,6 +110,16 @@ def load_grid(path: Path = DEFAULT_GRID, section: str = "full") -> Grid:
                 dict(spec.get("eval_every", {})), dict(spec.get("classifier_window", {})),
                 {t: float(f) for t, f in spec.get("fisher_fraction", {}).items()},
                 {t: o for t, o in shifts.items() if o})
+
+
+def _positive(value) -> bool:
+    """an integer >= 1"""
+    return isinstance(value, int) and not isinstance(value, bool) and value >= 1
+
+
+def _fraction(value) -> bool:
+    """a number in (0, 1]"""
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and 0 < value <= 1
 
 
 def check(tasks, names) -> None:
@@ -176,6 +216,33 @@ def _write_index(root: Path, runs: list[dict]) -> None:
 OutOfTime = runner.OutOfTime
 
 
+def _run_request(grid: Grid, task: str, seed: int, demos_file: Path) -> dict:
+    """What the index records of a run, for a later call to compare with what it asks for."""
+    overrides = {key: getattr(grid, key)[task] for key in ("iterations", "num_envs", "eval_every",
+                                                          "classifier_window", "fisher_fraction")
+                 if task in getattr(grid, key)}
+    return {"seeds": grid.seeds[task], "seed": seed, "demos_sha256": _sha256(demos_file), "overrides": overrides}
+
+
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def _check_finished(run: dict, root: Path, request: dict) -> None:
+    """ValueError if a run finished in `root` differs from what this call asks for (its seeds, seed,
+    demonstrations or the grid's overrides), so that it is not silently kept in place of the asked one.
+    Index entries from before the seed and overrides were recorded are compared on what they hold."""
+    differ = [f"{key} {run[key]!r} there, {request[key]!r} asked" for key in request
+              if key in run and run[key] != request[key]]
+    if differ:
+        raise ValueError(f"{run['task']} / {run['method']} has finished in {root} with other settings "
+                         f"({'; '.join(differ)}); choose another results folder, or ask for what it holds")
+
+
 def reproduce(grid: Grid, root: Path, demos_dir: Path | None = None, seed: int = 0, log=print,
               max_seconds: float | None = None, checkpoint_envs: bool = True) -> list[dict]:
     """Runs every (task, method) of `grid` not yet finished in `root`; returns the index's runs.
@@ -190,9 +257,15 @@ def reproduce(grid: Grid, root: Path, demos_dir: Path | None = None, seed: int =
         raise ValueError(f"max_seconds must be > 0, got {max_seconds}")
     deadline = None if max_seconds is None else time.time() + max_seconds
     root = Path(root)
+    if root.exists() and not root.is_dir():
+        raise FileExistsError(f"results folder {root} is a file, not a folder; choose another --out")
+    demos_files = {t: _demos_file(t, demos_dir) for t in grid.tasks}  # fail before any run starts
+    requests = {t: _run_request(grid, t, seed, demos_files[t]) for t in grid.tasks}
     runs = _open_results(root)
     done = {(r["task"], r["method"]) for r in runs}
-    demos_files = {t: _demos_file(t, demos_dir) for t in grid.tasks}  # fail before any run starts
+    for r in runs:  # a finished run is skipped only if it is the run this call asks for
+        if r["task"] in grid.tasks and r["method"] in grid.methods:
+            _check_finished(r, root, requests[r["task"]])
     for task in grid.tasks:
         todo = [m for m in grid.methods if (task, m) not in done]
         if not todo:
@@ -228,8 +301,9 @@ def reproduce(grid: Grid, root: Path, demos_dir: Path | None = None, seed: int =
                     raise OutOfTime(f"the budget of {max_seconds:g} s ran out in {task} / {method} at iteration "
                                     f"{summary['iterations_done']}/{summary['iterations_planned']} (checkpointed); "
                                     f"run the same command again to go on")
-            runs = _record_run(root, {"task": task, "method": method, "seeds": seeds, "path": f"{task}/{method}",
+            runs = _record_run(root, {"task": task, "method": method, "path": f"{task}/{method}",
                                       "demos": str(demos_files[task]),
+                                      **requests[task],
                                       "finished": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
                                       "elapsed_seconds": time.time() - t0, "summary": summary})
     return runs

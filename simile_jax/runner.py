@@ -63,6 +63,8 @@ def environment_info() -> dict:
 def prepare_output(out: Path, overwrite: bool) -> Path:
     """Creates `out`; refuses a folder that already holds results unless `overwrite` (never deletes)."""
     out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise FileExistsError(f"output folder {out} is a file, not a folder; choose another folder")
     if out.exists() and any(out.iterdir()) and not overwrite:
         raise FileExistsError(f"output folder {out} already holds files; pass --overwrite to write into it "
                               f"(nothing is deleted) or choose another folder")
@@ -276,12 +278,12 @@ def _saved_part(state: train.TrainState, checkpoint_envs: bool) -> train.TrainSt
     return state if checkpoint_envs else state.replace(rollout_state=None)
 
 
-def _steady_seconds_per_iteration(chunk_seconds, config: train.TrainConfig, chunk_evals: int = 1) -> float:
+def _steady_seconds_per_iteration(chunk_seconds, config: train.TrainConfig, chunk_evals: int = 1) -> float | None:
     """Wall seconds per iteration without compilation: the mean over the chunks after the first (which
-    compiles), or the only chunk's; NaN if this call ran none (a resumed run that had finished)."""
+    compiles), or the only chunk's; None (JSON null) if this call ran none (a resumed run that had finished)."""
     chunk_seconds = np.asarray(chunk_seconds, np.float64)
     if chunk_seconds.size == 0:
-        return float("nan")
+        return None
     steady = chunk_seconds[1:] if chunk_seconds.size > 1 else chunk_seconds
     return float(steady.mean() / (config.eval_every * chunk_evals))
 

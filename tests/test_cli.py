@@ -5,6 +5,7 @@ success path is `eval` of a small saved policy (a 200-step jitted evaluation).
 """
 
 import json
+import shutil
 import warnings
 
 import jax
@@ -308,15 +309,13 @@ def test_eval_success(capsys, policy_dir):
     result = json.loads(out.strip().splitlines()[-1])
     assert result["episodes"] == 4 and result["env"] == "cartpole"
     # a near-uniform random policy on cartpole: short episodes, at least 1 step each
-    assert 1.0 <= result["return_mean"] < 100.0 and result["return_std"] >= 0
+    assert 1.0 <= result["return_mean"] < 100.0 and result["return_std"] > 0
 
 
 def test_eval_of_the_shipped_cartpole_expert(capsys):
     from simile_jax import assets
 
     expert = assets.expert_path("cartpole")
-    if not (expert / "policy.json").exists():
-        pytest.skip("no shipped cartpole expert")
     capsys.readouterr()
     status = cli.main(
         ["eval", "--policy", str(expert), "--env", "cartpole", "--episodes", "8", "--deterministic"]
@@ -329,10 +328,7 @@ def test_eval_of_the_shipped_cartpole_expert(capsys):
 def test_shipped_demos_of_another_task(capsys, tmp_path):
     from simile_jax import assets
 
-    try:
-        acrobot = assets.demos_path("acrobot")
-    except FileNotFoundError:
-        pytest.skip("no shipped acrobot demos")
+    acrobot = assets.demos_path("acrobot")
     run_error(capsys, train_args(acrobot, tmp_path / "out"), "acrobot", "another environment")
     assert not (tmp_path / "out").exists()
 
@@ -415,3 +411,110 @@ def test_eval_in_gymnasium_errors(capsys, monkeypatch, policy_dir, hopper_policy
     monkeypatch.setattr(gymnasium, "make", missing)
     run_error(capsys, ["eval", "--policy", hopper_policy_dir, "--env", "gymnasium:Hopper-v5"],
               "pip install 'simile-jax[gymnasium-mujoco]'")
+
+
+# ---------------------------------------------------------------------------------------------
+# Mistakes refused before anything is written (found by trying them one by one, 2026-12-18).
+# ---------------------------------------------------------------------------------------------
+
+
+def test_an_output_path_that_is_a_file(capsys, demos_file, policy_dir, tmp_path):
+    afile = tmp_path / "afile"
+    afile.write_text("keep me")
+    run_error(capsys, train_args(demos_file, afile), "is a file, not a folder")
+    run_error(capsys, ["compare", "--demos", demos_file, "--methods", "bc", "--out", afile], "is a file")
+    run_error(capsys, ["expert", "--env", "cartpole", "--out", afile, "--iterations", 1], "is a file")
+    run_error(capsys, ["reproduce", "--quick", "--tasks", "cartpole", "--out", afile], "is a file")
+    folder = tmp_path / "folder"
+    folder.mkdir()
+    for extra in ([], ["--overwrite"]):
+        run_error(capsys, ["demos", "--env", "cartpole", "--expert", policy_dir, "--trajectories", 2, "--out",
+                           folder, *extra], "is a folder; name a file")
+    assert afile.read_text() == "keep me" and not any(folder.iterdir())
+
+
+def test_expert_refuses_a_folder_holding_other_files(capsys, tmp_path):
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / "evaluation.json").write_text('{"final_return": 200}')
+    before = snapshot(out)
+    run_error(capsys, ["expert", "--env", "cartpole", "--out", out, "--iterations", 1], "already holds files")
+    assert snapshot(out) == before
+
+
+def test_resume_of_a_finished_run_is_refused(capsys, demos_file, tmp_path):
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / "evaluation.json").write_text('{"iterations": 10, "iterations_planned": 10}')
+    before = snapshot(out)
+    run_error(capsys, train_args(demos_file, out, "cartpole", "gail", "--resume"), "has finished", "nothing to resume")
+    run_error(capsys, ["expert", "--env", "cartpole", "--out", out, "--iterations", 10, "--resume"],
+              "has finished its 10 iterations")
+    assert snapshot(out) == before
+
+
+@pytest.mark.parametrize("method, flag", [("gail+lstm-policy", "--simile"), ("gail+simile", "--no-simile"),
+                                          ("irl+simile", "--simile")])
+def test_simile_flag_with_a_method_naming_its_variant(capsys, demos_file, tmp_path, method, flag):
+    run_error(capsys, train_args(demos_file, tmp_path / "o", "cartpole", method, flag), flag, "drop the flag")
+    assert not (tmp_path / "o").exists()
+
+
+def test_options_a_method_does_not_use(capsys, demos_file, tmp_path):
+    out = tmp_path / "o"
+    run_error(capsys, train_args(demos_file, out, "cartpole", "bc"), "--iterations, --num-envs do nothing with bc")
+    run_error(capsys, ["train", "--env", "cartpole", "--method", "bc", "--demos", demos_file, "--out", out,
+                       "--checkpoint-without-envs"], "--checkpoint-without-envs does nothing with bc")
+    run_error(capsys, train_args(demos_file, out, "cartpole", "gail", "--fusion-reward", "uniform"),
+              "gail has no AdaBoost fusion", "gail+simile")
+    assert not out.exists()
+
+
+def test_iterations_not_a_multiple_of_the_evaluation_interval(capsys, demos_file, tmp_path):
+    argv = train_args(demos_file, tmp_path / "o")
+    argv[argv.index("--iterations") + 1] = 15
+    run_error(capsys, argv, "--iterations (15) must be a multiple", "(10 iterations; --eval-every)")
+    run_error(capsys, argv + ["--eval-every", 4], "(4 iterations; --eval-every), e.g. 16")
+    run_error(capsys, ["compare", "--demos", demos_file, "--iterations", 1, "--out", tmp_path / "c"],
+              "(10 iterations, which compare does not change), e.g. 10")
+    assert not (tmp_path / "o").exists() and not (tmp_path / "c").exists()
+
+
+def test_values_that_are_not_numbers_or_seeds(capsys, demos_file, policy_dir, tmp_path):
+    line = run_error(capsys, train_args(demos_file, tmp_path / "o", "cartpole", "gail", "--num-envs", "abc"),
+                     "--num-envs", "must be an integer, got 'abc'")
+    assert "_positive_int" not in line
+    run_error(capsys, train_args(demos_file, tmp_path / "o", "cartpole", "gail", "--fisher-fraction", "x"),
+              "must be a number, got 'x'")
+    run_error(capsys, ["eval", "--policy", policy_dir, "--env", "gymnasium:CartPole-v1", "--seed", "-1"],
+              "--seed", "must be >= 0")
+    run_error(capsys, ["demos", "--env", "cartpole", "--expert", policy_dir, "--trajectories", 1, "--out",
+                       tmp_path / "d.npz"], "--trajectories", "70/30")
+    assert not (tmp_path / "o").exists() and not (tmp_path / "d.npz").exists()
+
+
+def test_eval_of_a_training_run_folder_points_to_its_policies(capsys, policy_dir, tmp_path):
+    run_dir = tmp_path / "run"
+    shutil.copytree(policy_dir, run_dir / "policies" / "seed_0")
+    run_error(capsys, ["eval", "--policy", run_dir, "--env", "cartpole"], "policy.json is missing",
+              str(run_dir / "policies" / "seed_0"))
+
+
+@pytest.mark.parametrize("index", ["[]", "{}", '{"runs": 3}', "{runs", None])
+def test_report_of_a_folder_that_is_not_a_reproduce_index(capsys, tmp_path, index):
+    results = tmp_path / "results"
+    results.mkdir()
+    if index is not None:
+        (results / "index.json").write_text(index)
+        run_error(capsys, ["report", results], str(results / "index.json"), "is not an index")
+    else:
+        run_error(capsys, ["report", results], "holds no index.json")
+
+
+def test_report_into_a_folder_is_refused_before_figures_are_made(capsys, tmp_path):
+    results = tmp_path / "results"
+    results.mkdir()
+    (results / "index.json").write_text('{"runs": []}')
+    (tmp_path / "r2").mkdir()
+    run_error(capsys, ["report", results, "--out", tmp_path / "r2"], "is a folder; name the markdown file")
+    assert not (tmp_path / "figures").exists() and not any((tmp_path / "r2").iterdir())

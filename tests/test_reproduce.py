@@ -1,5 +1,6 @@
 """`simile-jax reproduce` and `report`: the grid file, resuming a results folder, the report's tables."""
 
+import dataclasses
 import json
 import re
 import shutil
@@ -30,11 +31,23 @@ def test_shipped_grid_sections_load(section):
     ("[quick\n", "not valid TOML"),
     ("[quick]\ntasks = ['cartpole']\nmethods = ['gail']\nnum_env = { cartpole = 8 }\n", "unknown keys num_env"),
     ("[quick]\ntasks = ['cartpole']\nmethods = ['gail']\nshifted = { cartpole = [{ nosuch = 1.0 }] }\n", "nosuch"),
+    ("[quick]\ntasks = 'cartpole'\nmethods = ['gail']\n", "'tasks' must be a non-empty list"),
+    ("[quick]\ntasks = ['cartpole']\nmethods = ['gail']\nseeds = 0\n", "seeds must be integers >= 1"),
+    ("[quick]\ntasks = ['cartpole']\nmethods = ['gail']\nseeds = 2.5\n", "seeds must be integers >= 1"),
+    ("[quick]\ntasks = ['cartpole', 'hopper']\nmethods = ['gail']\nseeds = { classic = 1 }\n", "classic and mjx"),
+    ("[quick]\ntasks = ['cartpole']\nmethods = ['gail']\nseeds = { classic = 1, mujoco = 3 }\n", "classic"),
+    ("[quick]\ntasks = ['cartpole']\nmethods = ['gail']\niterations = { cartpol = 5 }\n",
+     "table 'iterations': unknown task 'cartpol'"),
+    ("[quick]\ntasks = ['cartpole']\nmethods = ['gail']\niterations = { cartpole = -1 }\n",
+     "iterations.cartpole must be an integer >= 1"),
+    ("[quick]\ntasks = ['cartpole']\nmethods = ['gail']\nfisher_fraction = { cartpole = 2 }\n",
+     "fisher_fraction.cartpole must be a number in (0, 1]"),
+    ("[quick]\ntasks = ['cartpole']\nmethods = ['gail']\nnum_envs = 8\n", "'num_envs' must be a table"),
 ])
 def test_bad_grids_are_refused(tmp_path, text, message):
     path = tmp_path / "grid.toml"
     path.write_text(text)
-    with pytest.raises(ValueError, match=message.replace("[", r"\[").replace("]", r"\]")):
+    with pytest.raises(ValueError, match=re.escape(message)):
         reproduce.load_grid(path, "quick")
 
 
@@ -85,6 +98,16 @@ def test_reproduce_resumes_and_reports(tmp_path):
     before = (root / "index.json").read_text()
     lines.clear()
     reproduce.reproduce(grid, root, log=lines.append)  # finished runs are skipped
+    assert lines == [] and (root / "index.json").read_text() == before
+    assert index["seeds"] == 2 and index["seed"] == 0 and len(index["demos_sha256"]) == 64
+    assert index["overrides"] == {"iterations": 10, "num_envs": 8, "eval_every": 5, "classifier_window": 25,
+                                  "fisher_fraction": 0.5}
+    # but not in place of a run asked with other settings: refused, nothing run or written
+    for asked, message in ((dict(grid=reproduce.select(grid, seeds=3)), "seeds 2 there, 3 asked"),
+                           (dict(grid=grid, seed=1), "seed 0 there, 1 asked"),
+                           (dict(grid=dataclasses.replace(grid, num_envs={"cartpole": 16})), "overrides")):
+        with pytest.raises(ValueError, match=f"cartpole / gail has finished in .* with other settings.*{message}"):
+            reproduce.reproduce(asked.pop("grid"), root, log=lines.append, **asked)
     assert lines == [] and (root / "index.json").read_text() == before
 
     out = report_mod.write_report(root)
@@ -207,7 +230,7 @@ def test_foreign_folder_is_refused(tmp_path, capsys):
     (["reproduce", "--tasks", "nosuch"], "unknown task 'nosuch'"),
     (["reproduce", "--methods", "gial"], "unknown method 'gial'"),
     (["reproduce", "--section", "nosuch"], "no [nosuch] grid"),
-    (["report", "/nonexistent/results"], "no index.json"),
+    (["report", "/nonexistent/results"], "no results folder at /nonexistent/results"),
 ])
 def test_user_errors_are_one_line(argv, message, capsys, tmp_path):
     assert cli.main(argv + (["--out", str(tmp_path / "r")] if argv[0] == "reproduce" else [])) == 2
