@@ -6,7 +6,8 @@ Each (task, method) is one program with its seeds vmapped; its results go to
 `RESULTS/TASK/METHOD/` (`evaluation.json`, `eval_curve.csv`, `metrics.csv`, a learning curve).
 `RESULTS/index.json` lists every finished run with its config, versions, device and time, and
 `RESULTS/results.csv` has one row per run. Running the same command again skips the runs already
-finished, and a GAIL or IRL run that was interrupted resumes from its last checkpoint
+finished (a finished run recorded with other seeds, seed, demonstrations or overrides than the grid
+asks for is refused, not skipped), and a GAIL or IRL run that was interrupted resumes from its last checkpoint
 (`RESULTS/TASK/METHOD/checkpoints/`, one per evaluation block, the last two kept), so an interrupted
 grid resumes where it stopped; nothing in the folder is deleted. Several processes may share one
 results folder if each runs other (task, method) pairs (`--tasks`, `--methods`): the index is

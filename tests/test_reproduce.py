@@ -267,3 +267,21 @@ def test_method_switches_names_only_the_methods_it_knows():
             methods.method_switches(name)
         expected = str(raised.value).split("expected one of ")[1].split(", ")
         assert expected == list(methods.SWITCHED_METHOD_NAMES) and "bc" not in expected and "rl" in expected
+
+
+def test_finished_runs_recorded_before_the_settings_were_compared_are_kept():
+    """An index entry from before 2026-12-18 holds seeds but no seed, demos hash or overrides: only
+    its seeds are compared."""
+    old = {"task": "cartpole", "method": "gail", "seeds": 5, "demos": "/elsewhere/cartpole.npz"}
+    asked = {"seeds": 5, "seed": 0, "demos_sha256": "0" * 64, "overrides": {"iterations": 150}}
+    reproduce._check_finished(old, "results", asked)
+    with pytest.raises(ValueError, match="seeds 5 there, 3 asked"):
+        reproduce._check_finished(old, "results", {**asked, "seeds": 3})
+
+
+def test_a_run_resumed_after_it_finished_times_no_iteration():
+    config = runner.config_for("cartpole", "gail", None, None)
+    assert runner._steady_seconds_per_iteration([], config) is None
+    assert runner._steady_seconds_per_iteration([9.0, 2.0, 4.0], config) == pytest.approx(3.0 / config.eval_every)
+    summary = {"convergence": {"iterations_to_90": [10, -1]}, "seconds_per_iteration": None}
+    assert "| cartpole | gail | 10 (1/2) | - |" in report_mod.efficiency_table({("cartpole", "gail"): summary})
