@@ -1,6 +1,6 @@
 """A diagnostic: `experiments/sweep.py` with the LSTM policy's `a_{t-1}` input zeroed.
 
-SIMILE's policy sees `[s_t, a_{t-1}]` (DESIGN.md). This runs the same sweep with the policy's
+SIMILE's policy sees `[s_t, a_{t-1}]` (docs/simile.md). This runs the same sweep with the policy's
 previous action replaced by zeros at every step, so the LSTM sees `[s_t, 0]`: the same network and
 parameter count, without the previous action. Comparing it with the plain sweep (same keys) tells
 whether that input is what slows the LSTM policy. Only the policy loses the input: a discriminator or

@@ -9,10 +9,10 @@ Two torsos share one interface, so that a policy or a classifier is "feed-forwar
   array, so feed-forward and recurrent models flow through the same scans.
 - `lstm`: a vanilla LSTM (Greff et al. 2017, gates i, f, g, o; forget bias 1). `sequence` projects
   the inputs of all T steps in one matrix product outside the scan and keeps only the recurrent
-  product `h @ W_h` inside it (DESIGN.md, "Costs seen so far").
+  product `h @ W_h` inside it.
 
 `reset[t] = 1` marks step t as the first step of an episode: the carry is zeroed before step t
-is processed. SIMILE's policy (DESIGN.md) feeds the LSTM `[s_t, a_{t-1}]`, with a zero action
+is processed. SIMILE's policy (docs/simile.md) feeds the LSTM `[s_t, a_{t-1}]`, with a zero action
 where an episode starts; the MLP policy sees `s_t` alone.
 """
 
