@@ -46,11 +46,12 @@ def learned_state_bytes(task: str, method: str, seeds: int, envs_per_seed: int, 
     env = envs.make(task)
     config = train.TrainConfig(num_envs=envs_per_seed, rollout_length=rollout_length,
                                **methods.method_switches(method))
-    action_shape = (1, 10) if env.discrete else (1, 10, env.action_size)
-    demos = data.Demos(obs=np.zeros((1, 10, env.observation_size), np.float32),
-                       actions=np.zeros(action_shape, np.int32 if env.discrete else np.float32),
-                       mask=np.ones((1, 10), np.float32), lengths=np.full((1,), 10, np.int32),
-                       returns=np.zeros((1,), np.float32), metadata={})
+    meta = data.make_metadata(task=task, episode_length=env.episode_length, observation_size=env.observation_size,
+                              action_size=env.action_size, discrete=env.discrete, expert_score_mean=0.0,
+                              expert_score_std=0.0, seed=0)
+    action = np.zeros((10,), np.int32) if env.discrete else np.zeros((10, env.action_size), np.float32)
+    demos = data.demos_from_arrays([np.zeros((10, env.observation_size), np.float32)], [action], [np.zeros(10)],
+                                   meta)
     trainer = train.make_trainer(config, env, None if method == "rl" else demos)
     keys = jax.random.split(jax.random.key(0), seeds)
     return tree_bytes(jax.eval_shape(jax.vmap(trainer.init), keys).replace(rollout_state=None))

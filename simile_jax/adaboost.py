@@ -56,6 +56,9 @@ def fuse(scores: jax.Array, alphas: jax.Array, mask: jax.Array) -> jax.Array:
 
     Falls back to the plain mean over real steps where every alpha is 0.
     """
+    if jnp.ndim(scores) != 2 or jnp.shape(mask) != jnp.shape(scores) or jnp.shape(alphas) != jnp.shape(scores)[:1]:
+        raise ValueError(f"expected scores [W, N], alphas [W], mask [W, N]; got {jnp.shape(scores)}, "
+                         f"{jnp.shape(alphas)}, {jnp.shape(mask)}")
     weights = alphas[:, None] * mask
     total = jnp.sum(weights, axis=0)
     plain = jnp.sum(scores * mask, axis=0) / jnp.maximum(jnp.sum(mask, axis=0), 1.0)
@@ -65,5 +68,7 @@ def fuse(scores: jax.Array, alphas: jax.Array, mask: jax.Array) -> jax.Array:
 
 def step_weights(alphas: jax.Array) -> jax.Array:
     """Per-step reward weights `[W]`: alpha over its mean, so they average to 1 (all 1 if alpha is 0)."""
+    if jnp.ndim(alphas) != 1:
+        raise ValueError(f"expected alphas [W], got shape {jnp.shape(alphas)}")
     mean = jnp.mean(alphas)
     return jnp.where(mean > 0, alphas / jnp.maximum(mean, 1e-12), jnp.ones_like(alphas))

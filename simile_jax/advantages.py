@@ -103,6 +103,12 @@ def batched_gae(
     lambda_: float | jax.Array,
 ) -> jax.Array:
     """:func:`gae` over time-major ``[T, B]`` arrays (vmapped over the env axis 1). Returns [T, B]."""
+    args = {"reward_tb": reward_tb, "discount_tb": discount_tb, "value_tb": value_tb, "next_value_tb": next_value_tb,
+            "done_tb": done_tb}
+    shapes = {name: tuple(jnp.shape(x)) for name, x in args.items()}
+    if len(shapes["reward_tb"]) != 2 or len(set(shapes.values())) != 1:
+        raise ValueError(f"batched_gae: every input must be time-major [T, B] of one shape; got "
+                         f"{', '.join(f'{k} {list(v)}' for k, v in shapes.items())}")
     return jax.vmap(gae, in_axes=(1, 1, 1, 1, 1, None), out_axes=1)(
         reward_tb, discount_tb, value_tb, next_value_tb, done_tb, lambda_
     )

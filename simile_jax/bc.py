@@ -14,7 +14,7 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from simile_jax import networks, normalizer, rollout
+from simile_jax import data, networks, normalizer, rollout
 
 
 def _static(default):
@@ -30,6 +30,21 @@ class BCConfig:
     eval_every: int = _static(50)  # optimiser steps between held-out evaluations
     eval_episodes: int = _static(16)  # final evaluation episodes on the true reward
     learning_rate: float = 1e-3  # Adam
+
+
+def validate_config(config: BCConfig) -> None:
+    """Raises ValueError naming the field for an impossible configuration."""
+    if config.policy not in networks.TORSOS:
+        raise ValueError(f"unknown policy {config.policy!r}; expected one of {networks.TORSOS}")
+    for name in ("hidden_size", "num_steps", "batch_size", "eval_every", "eval_episodes"):
+        value = getattr(config, name)
+        if not isinstance(value, int) or isinstance(value, bool) or value < 1:
+            raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
+    if config.num_steps % config.eval_every:
+        raise ValueError(f"num_steps ({config.num_steps}) must be a multiple of eval_every ({config.eval_every}), "
+                         f"the optimiser steps between held-out evaluations")
+    if isinstance(config.learning_rate, (int, float)) and not config.learning_rate > 0:
+        raise ValueError(f"learning_rate must be > 0, got {config.learning_rate}")
 
 
 class Sequences(flax.struct.PyTreeNode):
@@ -91,6 +106,9 @@ def make_bc(config: BCConfig, env, train_demos, test_demos):
     over and so embedded in the compiled program as constants; pass `train.data` as an argument
     under `jit` (`vmap` it with `in_axes=None`) to keep the program small (see `train.py`).
     """
+    validate_config(config)
+    train_demos = data.check_fits(train_demos, env, source="make_bc's train_demos")
+    test_demos = data.check_fits(test_demos, env, source="make_bc's test_demos")
     policy = networks.make_policy(config.policy, env.observation_size, env.action_size, env.discrete,
                                   config.hidden_size)
     stats = normalizer.update_stats(normalizer.init_stats(env.observation_size), jnp.asarray(train_demos.obs),
@@ -130,7 +148,7 @@ def make_bc(config: BCConfig, env, train_demos, test_demos):
             best_nll = jnp.where(better, test_nll, best_nll)
             return (params, opt_state, best_params, best_nll), {"train_nll": train_nll[-1], "test_nll": test_nll}
 
-        num_blocks = max(config.num_steps // config.eval_every, 1)
+        num_blocks = config.num_steps // config.eval_every
         carry = (params, optimizer.init(params), params, jnp.inf)
         (_, _, best, best_nll), curve = jax.lax.scan(block, carry, jax.random.split(key_steps, num_blocks))
         returns = rollout.evaluate(env, policy, best, data.stats, key_eval, config.eval_episodes)

@@ -480,7 +480,7 @@ def _adaboost_methods() -> list[str]:
 
 
 def cmd_train(args) -> None:
-    from simile_jax import envs, methods, runner, train
+    from simile_jax import checkpoint, envs, methods, runner, train
 
     env = envs.make(args.env)
     demos = _load_demos(args.demos, env)
@@ -500,10 +500,12 @@ def cmd_train(args) -> None:
                              f"(the methods with it: {', '.join(_adaboost_methods())})")
         _check_iterations(args.iterations, args.eval_every or train.TrainConfig.eval_every, "; --eval-every")
         mesh = _check_devices(args, args.num_envs or methods.TASK_DEFAULTS[args.env].num_envs)
-        if args.resume and (out / "evaluation.json").exists():
-            raise UsageError(f"--resume: the run in {out} has finished (its evaluation.json is written); nothing "
-                             f"to resume")
         directory = _checkpoint_dir(args, out, "a training run")
+        planned = args.iterations or methods.TASK_DEFAULTS[args.env].num_iterations
+        if args.resume and (out / "evaluation.json").exists() and max(checkpoint.steps_in(directory)) >= planned:
+            raise UsageError(f"--resume: the run in {out} has finished its {planned} iterations (its evaluation.json "
+                             f"is written and its last checkpoint is iteration {max(checkpoint.steps_in(directory))});"
+                             f" nothing to resume")
         if args.max_seconds is not None and directory is None:
             raise UsageError("--max-seconds with --checkpoint-every 0 would lose the run where it stops; "
                              "keep checkpoints")

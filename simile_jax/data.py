@@ -316,6 +316,20 @@ def _check_task(source: str, meta: Mapping[str, Any], task: Any) -> None:
                 "Load the demonstrations recorded for this task, or pass task=None to skip the check.",
             )
         return
+    _check_spaces(source, meta, task)
+    if meta["task"] != str(task.name):
+        raise _error(
+            source,
+            "metadata.task",
+            f"task {str(task.name)!r} (the name of the environment given)",
+            f"demonstrations of task {meta['task']!r}",
+            "If the spaces are really the same task, record (or re-save) the demonstrations with "
+            "that task name, or pass task=None.",
+        )
+
+
+def _check_spaces(source: str, meta: Mapping[str, Any], task: Any) -> None:
+    """Check the metadata's spaces against an Env-like object's."""
     missing = [a for a in ("name", "observation_size", "action_size", "discrete") if not hasattr(task, a)]
     if missing:
         raise TypeError(
@@ -336,15 +350,6 @@ def _check_task(source: str, meta: Mapping[str, Any], task: Any) -> None:
                 f"{name} = {meta[name]} (in demonstrations of task {meta['task']!r})",
                 "These demonstrations were recorded in another environment.",
             )
-    if meta["task"] != str(task.name):
-        raise _error(
-            source,
-            "metadata.task",
-            f"task {str(task.name)!r} (the name of the environment given)",
-            f"demonstrations of task {meta['task']!r}",
-            "If the spaces are really the same task, record (or re-save) the demonstrations with "
-            "that task name, or pass task=None.",
-        )
 
 
 # --------------------------------------------------------------------------------------------------
@@ -660,6 +665,15 @@ def validate_demos(demos: Demos, task: Any = None, *, source: str = "in-memory d
     return out
 
 
+def check_fits(demos: Demos, env: Any, *, source: str = "the demonstrations given") -> Demos:
+    """`validate_demos(demos)`, and their spaces against `env`'s (observation and action sizes,
+    discrete or not; the task name is not compared, so demonstrations serve a renamed or shifted
+    copy of their task). What `train.make_trainer` and `bc.make_bc` call. Raises `DemoFormatError`."""
+    demos = validate_demos(demos, source=source)
+    _check_spaces(source, demos.metadata, env)
+    return demos
+
+
 # --------------------------------------------------------------------------------------------------
 # Building
 
@@ -784,6 +798,8 @@ def from_gymnasium(
 
     if num_trajectories < 1:
         raise ValueError(f"from_gymnasium: num_trajectories must be >= 1, found {num_trajectories}")
+    if max_steps is not None and max_steps < 1:
+        raise ValueError(f"from_gymnasium: max_steps must be >= 1 (or None), found {max_steps}")
     owns_env = isinstance(env_id_or_env, str)
     env = gym.make(env_id_or_env) if owns_env else env_id_or_env
     try:

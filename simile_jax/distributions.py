@@ -34,6 +34,9 @@ def _cat_sample(key, logits):
 
 
 def _cat_log_prob(logits, action):
+    if not jnp.issubdtype(jnp.result_type(action), jnp.integer):
+        raise ValueError(f"categorical log_prob: actions must be integers in [0, {jnp.shape(logits)[-1]}), got dtype "
+                         f"{jnp.result_type(action)}")
     logp = jax.nn.log_softmax(logits, axis=-1)
     return jnp.take_along_axis(logp, action[..., None].astype(jnp.int32), axis=-1)[..., 0]
 
@@ -72,6 +75,9 @@ def _gauss_sample(key, p):
 
 
 def _gauss_log_prob(p, action):
+    if jnp.shape(action)[-1:] != jnp.shape(p.mean)[-1:]:
+        raise ValueError(f"diag_gaussian log_prob: actions must end in the action size {jnp.shape(p.mean)[-1]} "
+                         f"([..., A], as the mean {list(jnp.shape(p.mean))}), got shape {list(jnp.shape(action))}")
     z = (action - p.mean) * jnp.exp(-p.log_std)
     return jnp.sum(-0.5 * z**2 - p.log_std - 0.5 * _LOG_2PI, axis=-1)
 

@@ -185,6 +185,34 @@ def make_torso(kind: str, input_size: int, hidden_size: int = 100, unroll: int =
     raise ValueError(f"unknown network kind {kind!r}; expected one of {TORSOS}")
 
 
+def check_inputs(where: str, obs, action, reset, carry, obs_size: int, action_size: int, discrete: bool,
+                 time_major: bool) -> None:
+    """ValueError (at trace time, so free under `jit`) unless `obs` is `[T, B, O]` (`time_major`) or
+    `[B, O]`, `action` `[T, B]` / `[B]` of integers (discrete) or with a trailing `[A]`, `reset` the
+    leading shape, and every `carry` leaf `[B, ...]`. `action=None` skips the action."""
+    lead = "[T, B]" if time_major else "[B]"
+    shape = jnp.shape(obs)
+    if len(shape) != (3 if time_major else 2) or shape[-1] != obs_size:
+        raise ValueError(f"{where}: obs must be {lead[:-1]}, {obs_size}] (observation_size {obs_size}), got shape "
+                         f"{list(shape)}")
+    batch = shape[:-1]
+    if action is not None:
+        want = batch if discrete else batch + (action_size,)
+        if tuple(jnp.shape(action)) != want:
+            raise ValueError(f"{where}: {'discrete' if discrete else 'continuous'} actions must be "
+                             f"{list(want)} (obs {list(shape)}), got shape {list(jnp.shape(action))}")
+        if discrete and not jnp.issubdtype(jnp.result_type(action), jnp.integer):
+            raise ValueError(f"{where}: discrete actions must be integers in [0, {action_size}), got dtype "
+                             f"{jnp.result_type(action)}")
+    if tuple(jnp.shape(reset)) != batch:
+        raise ValueError(f"{where}: reset must be {list(batch)} (obs {list(shape)}), got shape "
+                         f"{list(jnp.shape(reset))}")
+    for leaf in jax.tree.leaves(carry):
+        if jnp.shape(leaf)[:1] != batch[-1:]:
+            raise ValueError(f"{where}: the carry must have the obs' batch of {batch[-1]} (initial_carry(B)), got "
+                             f"a leaf of shape {list(jnp.shape(leaf))}")
+
+
 def encode_action(action: jax.Array, action_size: int, discrete: bool) -> jax.Array:
     """Action as network input: one-hot `[..., A]` when discrete, clipped to [-1, 1] when continuous."""
     if discrete:
@@ -275,10 +303,14 @@ def make_policy(kind: str, obs_size: int, action_size: int, discrete: bool, hidd
         return distributions.GaussianParams(out, jnp.broadcast_to(params["log_std"], out.shape))
 
     def step(params, carry, obs, prev_action, reset):
+        check_inputs("Policy.step", obs, prev_action if recurrent else None, reset, carry, obs_size, action_size,
+                     discrete, time_major=False)
         carry, feat = torso.step(params["torso"], carry, _inputs(obs, prev_action, reset), reset)
         return carry, _head(params, feat)
 
     def sequence(params, carry, obs, prev_action, reset):
+        check_inputs("Policy.sequence", obs, prev_action if recurrent else None, reset, carry, obs_size,
+                     action_size, discrete, time_major=True)
         _, feat = torso.sequence(params["torso"], carry, _inputs(obs, prev_action, reset), reset)
         return _head(params, feat)
 
@@ -333,6 +365,8 @@ def make_classifier(kind: str, obs_size: int, action_size: int, discrete: bool, 
         return {"torso": torso.init(key_torso), "head": _dense_init(key_head, torso.feature_size, 1, 1.0)}
 
     def sequence(params, carry, obs, action, reset):
+        check_inputs("Classifier.sequence", obs, action, reset, carry, obs_size, action_size, discrete,
+                     time_major=True)
         x = jnp.concatenate([obs, encode_action(action, action_size, discrete)], axis=-1)
         _, feat = torso.sequence(params["torso"], carry, x, reset)
         return _dense(params["head"], feat)[..., 0]

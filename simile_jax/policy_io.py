@@ -30,6 +30,8 @@ def save_policy(directory, policy_params, obs_stats, *, task: str, kind: str, hi
                 observation_size: int, action_size: int, discrete: bool, extra: dict | None = None,
                 overwrite: bool = False) -> Path:
     """Writes the policy to `directory` (created; must not hold a policy already unless `overwrite`)."""
+    if kind not in networks.TORSOS:
+        raise ValueError(f"save_policy: unknown kind {kind!r}; expected one of {networks.TORSOS}")
     directory = Path(directory).absolute()
     if (directory / POLICY_FILE).exists() and not overwrite:
         raise FileExistsError(f"{directory} already holds a policy; choose another folder or remove it first")

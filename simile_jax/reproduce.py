@@ -26,7 +26,7 @@ import time
 import tomllib
 from pathlib import Path
 
-from simile_jax import assets, checkpoint, data, envs, methods, runner
+from simile_jax import assets, checkpoint, data, envs, methods, runner, train
 
 DEFAULT_GRID = Path(__file__).resolve().parent.parent / "experiments" / "table1.toml"
 SECTIONS = ("full", "ablation", "quick", "hidden", "hidden_mjx", "mjx_cpu")
@@ -103,14 +103,37 @@ def load_grid(path: Path = DEFAULT_GRID, section: str = "full") -> Grid:
         for t, v in table.items():
             if not valid(v):
                 raise ValueError(f"{where}: {key}.{t} must be {valid.__doc__}; got {v!r}")
-    shifts = {t: [dict(o) for o in spec.get("shifted", {}).get(t, [])] for t in tasks}
+    shifted = spec.get("shifted", {})
+    if not isinstance(shifted, dict) or not all(isinstance(v, list) and all(isinstance(o, dict) for o in v)
+                                                for v in shifted.values()):
+        raise ValueError(f"{where}: 'shifted' must be a table of task = a list of override tables, such as "
+                         f"shifted = {{ acrobot = [{{ link_mass_2 = 2.0 }}] }}; got {shifted!r}")
+    shifts = {t: [dict(o) for o in shifted.get(t, [])] for t in tasks}
     for t, overrides in shifts.items():
         for o in overrides:
             envs.make(t, **o)  # ValueError naming the valid overrides, before anything runs
-    return Grid(tasks, names, per_task, dict(spec.get("iterations", {})), dict(spec.get("num_envs", {})),
+    grid = Grid(tasks, names, per_task, dict(spec.get("iterations", {})), dict(spec.get("num_envs", {})),
                 dict(spec.get("eval_every", {})), dict(spec.get("classifier_window", {})),
                 {t: float(f) for t, f in spec.get("fisher_fraction", {}).items()},
                 {t: o for t, o in shifts.items() if o})
+    _check_configs(grid, where)
+    return grid
+
+
+def _check_configs(grid: Grid, where: str) -> None:
+    """ValueError, before any run starts, if a (task, method) of the grid would have an impossible
+    TrainConfig (e.g. eval_every not dividing its iterations)."""
+    for t in grid.tasks:
+        for m in grid.methods:
+            if m.startswith("bc"):
+                continue
+            overrides = {key: getattr(grid, key).get(t) for key in ("iterations", "num_envs", "eval_every",
+                                                                     "classifier_window", "fisher_fraction")}
+            overrides["num_iterations"] = overrides.pop("iterations")
+            try:
+                train.validate_config(runner.config_for(t, m, None, None, **overrides))
+            except ValueError as err:
+                raise ValueError(f"{where}: {t} / {m}: {err}") from None
 
 
 def _positive(value) -> bool:
@@ -138,7 +161,9 @@ def select(grid: Grid, tasks=None, names=None, seeds: int | None = None) -> Grid
     tasks, names = tuple(tasks or grid.tasks), tuple(names or grid.methods)
     check(tasks, names)
     per_task = {t: seeds or grid.seeds.get(t, 1) for t in tasks}
-    return dataclasses.replace(grid, tasks=tasks, methods=names, seeds=per_task)
+    grid = dataclasses.replace(grid, tasks=tasks, methods=names, seeds=per_task)
+    _check_configs(grid, "the selected grid")
+    return grid
 
 
 def _demos_file(task: str, demos_dir: Path | None) -> Path:

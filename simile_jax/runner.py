@@ -86,6 +86,8 @@ def random_score_of(env, demos) -> float:
 
 def config_for(task: str, method: str, env, demos, **overrides) -> train.TrainConfig:
     """The TrainConfig of `method` on `task` with the task's defaults and `overrides`."""
+    if task not in methods.TASK_DEFAULTS:
+        raise ValueError(f"unknown task {task!r}; expected one of {', '.join(methods.TASK_DEFAULTS)}")
     defaults = methods.TASK_DEFAULTS[task]
     fields = dict(num_envs=defaults.num_envs, rollout_length=defaults.rollout_length,
                   num_iterations=defaults.num_iterations, reward_form=defaults.reward_form,
@@ -179,8 +181,9 @@ def run_training(config: train.TrainConfig, env, demos, seeds: int, seed: int = 
     chunk_iterations = config.eval_every * chunk_evals
     if max_seconds is not None and not max_seconds > 0:
         raise ValueError(f"max_seconds must be > 0, got {max_seconds}")
-    if checkpoint_every < 1:
-        raise ValueError(f"checkpoint_every must be >= 1, got {checkpoint_every}")
+    for name, value in (("seeds", seeds), ("chunk_evals", chunk_evals), ("checkpoint_every", checkpoint_every)):
+        if not isinstance(value, (int, np.integer)) or isinstance(value, bool) or value < 1:
+            raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
     if config.num_iterations % chunk_iterations:
         raise ValueError(f"num_iterations ({config.num_iterations}) must be a multiple of eval_every * chunk_evals "
                          f"({chunk_iterations})")
@@ -443,6 +446,8 @@ def train_imitation(task: str, method: str, env, demos, seeds: int, out: Path | 
     `run_training`. `shifts`: override dicts of shifted dynamics on which the final policies are also evaluated
     (`evaluate_shifted`). A run that `max_seconds` stopped early writes nothing to `out` (its last
     checkpoint holds it) and returns `{"finished": False, "iterations_done", "iterations_planned"}`."""
+    if env.name != task:
+        raise ValueError(f"train_imitation: env {env.name!r} is not task {task!r}, whose defaults it would take")
     train_demos, _ = data.train_test_split(demos)
     config = config_for(task, method, env, demos, **overrides)
     t0 = time.time()

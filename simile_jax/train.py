@@ -42,7 +42,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from simile_jax import advantages, classifier, networks, normalizer, rollout, trpo
+from simile_jax import advantages, classifier, data, networks, normalizer, rollout, trpo
 
 METHODS = ("rl", "gail", "irl")
 
@@ -115,10 +115,21 @@ def validate_config(config: TrainConfig) -> None:
     if config.reward_form not in classifier.REWARD_FORMS:
         raise ValueError(f"unknown reward_form {config.reward_form!r}; expected one of {classifier.REWARD_FORMS}")
     for name in ("num_envs", "rollout_length", "num_iterations", "eval_every", "eval_episodes", "hidden_size",
-                 "lstm_unroll",
-                 "value_epochs", "value_minibatches", "classifier_steps", "cg_iters", "backtrack_iters"):
-        if int(getattr(config, name)) < 1:
-            raise ValueError(f"{name} must be >= 1, got {getattr(config, name)}")
+                 "lstm_unroll", "value_epochs", "value_minibatches", "classifier_steps", "cg_iters", "backtrack_iters",
+                 "classifier_window"):
+        value = getattr(config, name)
+        if not isinstance(value, (int, np.integer)) or isinstance(value, bool):
+            raise ValueError(f"{name} must be an integer, got {value!r} ({type(value).__name__})")
+        if value < (0 if name == "classifier_window" else 1):
+            raise ValueError(f"{name} must be >= 1, got {value}")
+    for name in ("gamma", "gae_lambda", "max_kl", "cg_damping", "entropy_coef", "init_log_std", "value_lr",
+                 "classifier_lr", "classifier_weight_decay", "r_max", "expert_score", "random_score",
+                 "fisher_fraction"):
+        value = getattr(config, name)
+        if isinstance(value, (str, bool)) or not (isinstance(value, (int, float)) or hasattr(value, "dtype")):
+            raise ValueError(f"{name} must be a number (or an array of them, to vmap over), got {value!r}")
+        if isinstance(value, (int, float)) and not math.isfinite(value):
+            raise ValueError(f"{name} must be finite, got {value}")
     window = int(config.classifier_window)
     if window < 0 or window > config.rollout_length or (window and config.rollout_length % window):
         raise ValueError(f"classifier_window must divide rollout_length ({config.rollout_length}) or be 0 "
@@ -141,6 +152,13 @@ def validate_config(config: TrainConfig) -> None:
         value = getattr(config, name)
         if isinstance(value, (int, float)) and not value > 0:
             raise ValueError(f"{name} must be > 0, got {value}")
+    for name in ("entropy_coef", "classifier_weight_decay"):
+        value = getattr(config, name)
+        if isinstance(value, (int, float)) and value < 0:
+            raise ValueError(f"{name} must be >= 0, got {value}")
+    if isinstance(config.expert_score, (int, float)) and config.expert_score == config.random_score:
+        raise ValueError(f"expert_score and random_score are both {config.expert_score}: the normalised score "
+                         f"(score - random) / (expert - random) needs them apart")
 
 
 @flax.struct.dataclass
@@ -297,7 +315,7 @@ def make_trainer(config: TrainConfig, env, demos=None, mesh: jax.sharding.Mesh |
     default_expert = None
     W = cfg.classifier_window or T
     if cfg.method != "rl":
-        default_expert = expert_data(demos, W)
+        default_expert = expert_data(data.check_fits(demos, env, source="make_trainer's demos"), W)
         net = networks.make_classifier(cfg.classifier, env.observation_size, env.action_size, env.discrete,
                                        cfg.hidden_size, cfg.lstm_unroll)
         if cfg.method == "gail":

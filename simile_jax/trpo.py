@@ -32,6 +32,7 @@ Example (categorical policy, one batch)::
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from typing import Any, NamedTuple
 
@@ -84,10 +85,18 @@ def conjugate_gradient(
       x: pytree shaped like ``b``, starting from ``x0 = 0``; ``(x, r)`` if ``with_residual``.
     """
     iters = int(iters)
+    if iters < 0:
+        raise ValueError(f"conjugate_gradient: iters must be >= 0, got {iters}")
     b_flat, unravel = ravel_pytree(b)
+    b_structure = jax.tree.structure(b)
 
     def mv(v_flat):
-        return ravel_pytree(matvec(unravel(v_flat)))[0]
+        out = matvec(unravel(v_flat))
+        if jax.tree.structure(out) != b_structure or jnp.shape(ravel_pytree(out)[0]) != b_flat.shape:
+            raise ValueError(f"conjugate_gradient: matvec must return a pytree shaped like b "
+                             f"({b_structure}, {b_flat.size} numbers); got {jax.tree.structure(out)} of "
+                             f"{ravel_pytree(out)[0].size}")
+        return ravel_pytree(out)[0]
 
     tol = jnp.asarray(residual_tol, b_flat.dtype)
 
@@ -225,6 +234,20 @@ def _all_finite(x: jax.Array) -> jax.Array:
     return jnp.all(jnp.isfinite(x))
 
 
+def check_config(config: TRPOConfig) -> None:
+    """ValueError naming the field of a `TRPOConfig` under which no step could be taken."""
+    for name in ("cg_iters", "backtrack_iters"):
+        value = getattr(config, name)
+        if not isinstance(value, int) or isinstance(value, bool) or value < 1:
+            raise ValueError(f"TRPOConfig.{name} must be an integer >= 1, got {value!r}")
+    checks = {"max_kl": (lambda v: v > 0, "> 0"), "cg_damping": (lambda v: v >= 0, ">= 0"),
+              "backtrack_ratio": (lambda v: 0 < v < 1, "in (0, 1)")}
+    for name, (ok, what) in checks.items():
+        value = getattr(config, name)
+        if isinstance(value, (int, float)) and not (math.isfinite(value) and ok(value)):
+            raise ValueError(f"TRPOConfig.{name} must be {what}, got {value}")
+
+
 def trpo_step(
     surrogate_fn: Callable[[Params], jax.Array],
     kl_fn: Callable[[Params], jax.Array],
@@ -252,7 +275,11 @@ def trpo_step(
       improvement is > 0 and the KL is <= max_kl. If none is, or the gradient / natural step is
       non-finite or degenerate (``x.Fx <= 0``, e.g. a zero gradient), ``new_params`` is ``params``
       bitwise (selected with ``jnp.where``, not recomputed).
+
+    Raises ValueError for a config no step could pass (checked where its values are Python numbers;
+    array leaves under a sweep are not checked).
     """
+    check_config(config)
     with jax.named_scope("gradient"):  # scopes name the ops of each part in profiles
         surr_old, grad = jax.value_and_grad(surrogate_fn)(params)
     dtype = jnp.result_type(surr_old, jnp.float32)

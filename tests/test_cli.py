@@ -444,10 +444,11 @@ def test_expert_refuses_a_folder_holding_other_files(capsys, tmp_path):
 
 def test_resume_of_a_finished_run_is_refused(capsys, demos_file, tmp_path):
     out = tmp_path / "run"
-    out.mkdir()
+    (out / "checkpoints" / "10").mkdir(parents=True)  # the saved steps, as checkpoint.steps_in lists them
     (out / "evaluation.json").write_text('{"iterations": 10, "iterations_planned": 10}')
     before = snapshot(out)
-    run_error(capsys, train_args(demos_file, out, "cartpole", "gail", "--resume"), "has finished", "nothing to resume")
+    run_error(capsys, train_args(demos_file, out, "cartpole", "gail", "--resume"),
+              "has finished its 10 iterations", "last checkpoint is iteration 10", "nothing to resume")
     run_error(capsys, ["expert", "--env", "cartpole", "--out", out, "--iterations", 10, "--resume"],
               "has finished its 10 iterations")
     assert snapshot(out) == before

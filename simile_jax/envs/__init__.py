@@ -88,6 +88,7 @@ def make(name: str, cpu_batch_chunk: int | None | str = _AUTO, **overrides: Any)
     overrides = dict(overrides)
     episode_length = overrides.pop("episode_length", DEFAULT_EPISODE_LENGTH[base])
     if base in CLASSIC_NAMES:
+        classic.check_overrides(base, overrides)
         task = classic.CLASSIC_TASKS[base](**overrides)
         keep = PO_KEEP[base] if name in PO_NAMES else None
     else:

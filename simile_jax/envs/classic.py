@@ -328,6 +328,30 @@ class MountainCar:
 CLASSIC_TASKS = {"cartpole": CartPole, "acrobot": Acrobot, "mountaincar": MountainCar}
 
 
+# physical constants that must be > 0 (a mass, length, time step or speed bound of 0 or below gives NaN or
+# frozen dynamics rather than an error)
+POSITIVE_FIELDS = ("masscart", "masspole", "length", "tau", "dt", "link_length_1", "link_length_2",
+                   "link_mass_1", "link_mass_2", "link_moi", "max_vel_1", "max_vel_2", "max_speed")
+
+
+def check_overrides(name: str, overrides: dict) -> None:
+    """ValueError naming the override of classic task ``name`` whose value has the wrong type (a number
+    for a float field, True/False for a flag, a string for a string) or is not finite, or is <= 0 where
+    the constant must be positive (`POSITIVE_FIELDS`)."""
+    types = {f.name: f.type for f in dataclasses.fields(CLASSIC_TASKS[name])}
+    for key, value in overrides.items():
+        kind = types[key]
+        if kind == "float":
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+                raise ValueError(f"override {key} of {name!r} must be a finite number, got {value!r}")
+            if key in POSITIVE_FIELDS and value <= 0:
+                raise ValueError(f"override {key} of {name!r} must be > 0, got {value}")
+        elif kind == "bool" and not isinstance(value, bool):
+            raise ValueError(f"override {key} of {name!r} must be True or False, got {value!r}")
+        elif kind == "str" and not isinstance(value, str):
+            raise ValueError(f"override {key} of {name!r} must be a string, got {value!r}")
+
+
 def override_names(name: str) -> tuple[str, ...]:
     """Names of the physical constants of classic task ``name`` that `make` accepts."""
     return tuple(f.name for f in dataclasses.fields(CLASSIC_TASKS[name]))
