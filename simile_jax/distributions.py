@@ -4,7 +4,8 @@ A `Distribution` is a NamedTuple of functions, as optax's transformations are: i
 state. Its parameters ("dist params") are a plain array or NamedTuple of arrays with any leading
 batch shape `[...]`:
 
-- `categorical`: logits `[..., A]`; actions are int32 `[...]`.
+- `categorical`: logits `[..., A]`; actions are int32 `[...]` in `[0, A)` (a float action is refused;
+  a value out of range is not caught inside `jit`: `log_prob` gives NaN above A - 1 and wraps below 0).
 - `diag_gaussian`: `GaussianParams(mean [..., A], log_std [..., A])`; actions float32 `[..., A]`.
 """
 

@@ -168,3 +168,11 @@ def test_save_policy_and_from_gymnasium_arguments(tmp_path):
     assert not (tmp_path / "p").exists()
     with pytest.raises(ValueError, match="max_steps must be >= 1"):
         data.from_gymnasium("CartPole-v1", lambda obs: 0, 1, max_steps=0)
+
+
+def test_env_step_refuses_a_float_discrete_action():
+    env = envs.make("cartpole")
+    state = env.reset(jax.random.key(0))
+    with pytest.raises(ValueError, match=r"discrete action must be an integer in \[0, 2\), got dtype float32"):
+        env.step(state, jnp.float32(0.7))
+    env.step(state, 1)

@@ -263,7 +263,8 @@ class Env:
 
         Args:
           state: `EnvState` from `reset` or `step`.
-          action: discrete tasks: int scalar in ``[0, action_size)`` (cast to int32);
+          action: discrete tasks: int scalar in ``[0, action_size)`` (cast to int32; ValueError for a
+            float, but a value out of range is not caught: the task reads it as one of its actions);
             continuous tasks: float ``[action_size]``, clipped to [-1, 1].
 
         Returns:
@@ -327,6 +328,10 @@ class Env:
             action = jnp.asarray(action)
             if action.shape != ():
                 raise ValueError(f"{self.name}: discrete action must be a scalar, got shape {action.shape}")
+            if not jnp.issubdtype(action.dtype, jnp.integer):
+                raise ValueError(f"{self.name}: discrete action must be an integer in [0, {self.action_size}), got "
+                                 f"dtype {action.dtype}")
+            # its value is not checked (it cannot be inside jit): the task reads any integer as one of its actions
             return action.astype(jnp.int32)
         action = jnp.asarray(action)
         if action.shape != (self.action_size,):
