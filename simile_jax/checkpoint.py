@@ -73,7 +73,8 @@ def _payload(tree) -> dict:
     return out
 
 
-def _sha256(path: Path) -> str:
+def file_sha256(path: Path) -> str:
+    """The sha256 of a file's bytes, as hex, read in blocks of 1 MiB."""
     h = hashlib.sha256()
     with open(path, "rb") as f:
         for block in iter(lambda: f.read(1 << 20), b""):
@@ -90,7 +91,7 @@ def _files(step_dir: Path) -> list[str]:
 def write_manifest(step_dir: Path, step: int) -> Path:
     """Writes `step_dir/manifest.json` {"step", "files": {relative path: sha256}} atomically."""
     manifest = {"format_version": FORMAT_VERSION, "step": step,
-                "files": {name: _sha256(step_dir / name) for name in _files(step_dir)}}
+                "files": {name: file_sha256(step_dir / name) for name in _files(step_dir)}}
     tmp = step_dir / (MANIFEST + ".tmp")
     with open(tmp, "w") as f:
         json.dump(manifest, f, indent=1)
@@ -115,7 +116,7 @@ def verify(step_dir: Path) -> str | None:
     for name, digest in listed.items():
         if not (step_dir / name).is_file():
             return f"{step_dir / name} is missing"
-        if _sha256(step_dir / name) != digest:
+        if file_sha256(step_dir / name) != digest:
             return f"{step_dir / name} does not match its sha256 in {path}"
     unlisted = sorted(set(_files(step_dir)) - set(listed))
     if unlisted:

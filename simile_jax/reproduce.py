@@ -19,7 +19,6 @@ from __future__ import annotations
 import contextlib
 import csv
 import dataclasses
-import hashlib
 import json
 import os
 import time
@@ -247,15 +246,8 @@ def _run_request(grid: Grid, task: str, seed: int, demos_file: Path) -> dict:
     overrides = {key: getattr(grid, key)[task] for key in ("iterations", "num_envs", "eval_every",
                                                           "classifier_window", "fisher_fraction")
                  if task in getattr(grid, key)}
-    return {"seeds": grid.seeds[task], "seed": seed, "demos_sha256": _sha256(demos_file), "overrides": overrides}
-
-
-def _sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
+    return {"seeds": grid.seeds[task], "seed": seed, "demos_sha256": checkpoint.file_sha256(demos_file),
+            "overrides": overrides}
 
 
 def _check_finished(run: dict, root: Path, request: dict) -> None:
