@@ -120,8 +120,9 @@ def validate_config(config: TrainConfig) -> None:
         value = getattr(config, name)
         if not isinstance(value, (int, np.integer)) or isinstance(value, bool):
             raise ValueError(f"{name} must be an integer, got {value!r} ({type(value).__name__})")
-        if value < (0 if name == "classifier_window" else 1):
-            raise ValueError(f"{name} must be >= 1, got {value}")
+        minimum = 0 if name == "classifier_window" else 1
+        if value < minimum:
+            raise ValueError(f"{name} must be >= {minimum}, got {value}")
     for name in ("gamma", "gae_lambda", "max_kl", "cg_damping", "entropy_coef", "init_log_std", "value_lr",
                  "classifier_lr", "classifier_weight_decay", "r_max", "expert_score", "random_score",
                  "fisher_fraction"):
