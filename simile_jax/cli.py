@@ -495,17 +495,17 @@ def cmd_train(args) -> None:
                                   simile=method == "bc+simile", seed=args.seed, hidden_size=args.hidden_size,
                                   eval_episodes=args.eval_episodes)
     else:
-        if args.fusion_reward is not None and methods.method_switches(method)["fusion"] != "adaboost":
+        if args.fusion_reward is not None and method not in _adaboost_methods():
             raise UsageError(f"--fusion-reward weighs AdaBoost's per-step rewards; {method} has no AdaBoost fusion "
                              f"(the methods with it: {', '.join(_adaboost_methods())})")
         _check_iterations(args.iterations, args.eval_every or train.TrainConfig.eval_every, "; --eval-every")
         mesh = _check_devices(args, args.num_envs or methods.TASK_DEFAULTS[args.env].num_envs)
         directory = _checkpoint_dir(args, out, "a training run")
         planned = args.iterations or methods.TASK_DEFAULTS[args.env].num_iterations
-        if args.resume and (out / "evaluation.json").exists() and max(checkpoint.steps_in(directory)) >= planned:
+        last = max(checkpoint.steps_in(directory)) if args.resume else None  # _checkpoint_dir found one
+        if args.resume and (out / "evaluation.json").exists() and last >= planned:
             raise UsageError(f"--resume: the run in {out} has finished its {planned} iterations (its evaluation.json "
-                             f"is written and its last checkpoint is iteration {max(checkpoint.steps_in(directory))});"
-                             f" nothing to resume")
+                             f"is written and its last checkpoint is iteration {last}); nothing to resume")
         if args.max_seconds is not None and directory is None:
             raise UsageError("--max-seconds with --checkpoint-every 0 would lose the run where it stops; "
                              "keep checkpoints")

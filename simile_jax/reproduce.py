@@ -29,6 +29,9 @@ from simile_jax import assets, checkpoint, data, envs, methods, runner, train
 
 DEFAULT_GRID = Path(__file__).resolve().parent.parent / "experiments" / "table1.toml"
 SECTIONS = ("full", "ablation", "quick", "hidden", "hidden_mjx", "mjx_cpu")
+# the grid's per-task tables of TrainConfig overrides: grid key -> TrainConfig field
+OVERRIDES = {"iterations": "num_iterations", "num_envs": "num_envs", "eval_every": "eval_every",
+             "classifier_window": "classifier_window", "fisher_fraction": "fisher_fraction"}
 GRID_KEYS = ("tasks", "methods", "seeds", "iterations", "num_envs", "eval_every", "classifier_window",
              "fisher_fraction", "shifted")
 
@@ -88,9 +91,8 @@ def load_grid(path: Path = DEFAULT_GRID, section: str = "full") -> Grid:
     for t, n in per_task.items():
         if not isinstance(n, int) or isinstance(n, bool) or n < 1:
             raise ValueError(f"{where}: seeds must be integers >= 1; got {n!r} for {t}")
-    per_task_keys = {"iterations": _positive, "num_envs": _positive, "eval_every": _positive,
-                     "classifier_window": _positive, "fisher_fraction": _fraction}
-    for key, valid in per_task_keys.items():
+    for key in OVERRIDES:
+        valid = _fraction if key == "fisher_fraction" else _positive
         table = spec.get(key, {})
         if not isinstance(table, dict):
             raise ValueError(f"{where}: {key!r} must be a table of task = value, such as {key} = "
@@ -126,13 +128,15 @@ def _check_configs(grid: Grid, where: str) -> None:
         for m in grid.methods:
             if m.startswith("bc"):
                 continue
-            overrides = {key: getattr(grid, key).get(t) for key in ("iterations", "num_envs", "eval_every",
-                                                                     "classifier_window", "fisher_fraction")}
-            overrides["num_iterations"] = overrides.pop("iterations")
             try:
-                train.validate_config(runner.config_for(t, m, None, None, **overrides))
+                train.validate_config(runner.config_for(t, m, None, None, **config_overrides(grid, t)))
             except ValueError as err:
                 raise ValueError(f"{where}: {t} / {m}: {err}") from None
+
+
+def config_overrides(grid: Grid, task: str) -> dict:
+    """The TrainConfig overrides the grid sets for `task` (None where its table has no entry)."""
+    return {field: getattr(grid, key).get(task) for key, field in OVERRIDES.items()}
 
 
 def _positive(value) -> bool:
@@ -243,9 +247,7 @@ OutOfTime = runner.OutOfTime
 
 def _run_request(grid: Grid, task: str, seed: int, demos_file: Path) -> dict:
     """What the index records of a run, for a later call to compare with what it asks for."""
-    overrides = {key: getattr(grid, key)[task] for key in ("iterations", "num_envs", "eval_every",
-                                                          "classifier_window", "fisher_fraction")
-                 if task in getattr(grid, key)}
+    overrides = {key: getattr(grid, key)[task] for key in OVERRIDES if task in getattr(grid, key)}
     return {"seeds": grid.seeds[task], "seed": seed, "demos_sha256": checkpoint.file_sha256(demos_file),
             "overrides": overrides}
 
@@ -307,11 +309,7 @@ def reproduce(grid: Grid, root: Path, demos_dir: Path | None = None, seed: int =
                 summary = runner.train_imitation(task, method, env, demos, seeds, out, seed=seed, log=log,
                                                  checkpoint_dir=checkpoints,
                                                  resume=bool(checkpoint.steps_in(checkpoints)),
-                                                 num_iterations=grid.iterations.get(task),
-                                                 num_envs=grid.num_envs.get(task),
-                                                 eval_every=grid.eval_every.get(task),
-                                                 classifier_window=grid.classifier_window.get(task),
-                                                 fisher_fraction=grid.fisher_fraction.get(task),
+                                                 **config_overrides(grid, task),
                                                  shifts=grid.shifts.get(task, ()),
                                                  max_seconds=None if deadline is None else deadline - time.time(),
                                                  checkpoint_envs=checkpoint_envs)

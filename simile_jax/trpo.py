@@ -92,11 +92,12 @@ def conjugate_gradient(
 
     def mv(v_flat):
         out = matvec(unravel(v_flat))
-        if jax.tree.structure(out) != b_structure or jnp.shape(ravel_pytree(out)[0]) != b_flat.shape:
+        out_flat = ravel_pytree(out)[0]
+        if jax.tree.structure(out) != b_structure or out_flat.shape != b_flat.shape:
             raise ValueError(f"conjugate_gradient: matvec must return a pytree shaped like b "
                              f"({b_structure}, {b_flat.size} numbers); got {jax.tree.structure(out)} of "
-                             f"{ravel_pytree(out)[0].size}")
-        return ravel_pytree(out)[0]
+                             f"{out_flat.size}")
+        return out_flat
 
     tol = jnp.asarray(residual_tol, b_flat.dtype)
 
