@@ -14,7 +14,7 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from simile_jax import data, networks, normalizer, rollout
+from simile_jax import checks, data, networks, normalizer, rollout
 
 
 def _static(default):
@@ -38,7 +38,7 @@ def validate_config(config: BCConfig) -> None:
         raise ValueError(f"unknown policy {config.policy!r}; expected one of {networks.TORSOS}")
     for name in ("hidden_size", "num_steps", "batch_size", "eval_every", "eval_episodes"):
         value = getattr(config, name)
-        if not isinstance(value, int) or isinstance(value, bool) or value < 1:
+        if not checks.is_count(value):
             raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
     if config.num_steps % config.eval_every:
         raise ValueError(f"num_steps ({config.num_steps}) must be a multiple of eval_every ({config.eval_every}), "

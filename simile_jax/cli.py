@@ -295,10 +295,24 @@ def _refuse_unused(args, names, why: str) -> None:
 
 
 def _check_iterations(iterations: int | None, eval_every: int, flag: str) -> None:
-    """UsageError, before anything is written, if `iterations` is not a multiple of `eval_every`."""
+    """UsageError, before anything is written, if `iterations` is not a multiple of `eval_every` (the same
+    check as `train.validate_config`'s, in the command line's words, with a value that would do)."""
     if iterations is not None and iterations % eval_every:
         raise UsageError(f"--iterations ({iterations}) must be a multiple of the evaluation interval "
                          f"({eval_every} iterations{flag}), e.g. {max(1, round(iterations / eval_every)) * eval_every}")
+
+
+def _checked_config(task: str, method: str, env, demos, overrides: dict):
+    """The run's TrainConfig (`runner.config_for`), validated before anything is written; UsageError
+    naming the field otherwise."""
+    from simile_jax import runner, train
+
+    try:
+        config = runner.config_for(task, method, env, demos, **overrides)
+        train.validate_config(config)
+    except (TypeError, ValueError) as err:
+        raise UsageError(f"{method} on {task}: {err}") from None
+    return config
 
 
 def cmd_expert(args) -> None:
@@ -498,10 +512,15 @@ def cmd_train(args) -> None:
         if args.fusion_reward is not None and method not in _adaboost_methods():
             raise UsageError(f"--fusion-reward weighs AdaBoost's per-step rewards; {method} has no AdaBoost fusion "
                              f"(the methods with it: {', '.join(_adaboost_methods())})")
+        overrides = dict(num_iterations=args.iterations, num_envs=args.num_envs, rollout_length=args.rollout_length,
+                         classifier_window=args.classifier_window, fusion_reward=args.fusion_reward,
+                         hidden_size=args.hidden_size, eval_every=args.eval_every, eval_episodes=args.eval_episodes,
+                         fisher_fraction=args.fisher_fraction)
         _check_iterations(args.iterations, args.eval_every or train.TrainConfig.eval_every, "; --eval-every")
-        mesh = _check_devices(args, args.num_envs or methods.TASK_DEFAULTS[args.env].num_envs)
+        config = _checked_config(args.env, method, env, demos, overrides)
+        mesh = _check_devices(args, config.num_envs)
         directory = _checkpoint_dir(args, out, "a training run")
-        planned = args.iterations or methods.TASK_DEFAULTS[args.env].num_iterations
+        planned = config.num_iterations
         last = max(checkpoint.steps_in(directory)) if args.resume else None  # _checkpoint_dir found one
         if args.resume and (out / "evaluation.json").exists() and last >= planned:
             raise UsageError(f"--resume: the run in {out} has finished its {planned} iterations (its evaluation.json "
@@ -513,13 +532,8 @@ def cmd_train(args) -> None:
             runner.prepare_output(out, args.overwrite)
         summary = runner.train_imitation(args.env, method, env, demos, args.seeds, out, seed=args.seed,
                                          checkpoint_dir=directory, checkpoint_every=args.checkpoint_every or 1,
-                                         resume=args.resume, devices=mesh, num_iterations=args.iterations,
-                                         num_envs=args.num_envs, rollout_length=args.rollout_length,
-                                         classifier_window=args.classifier_window,
-                                         fusion_reward=args.fusion_reward,
-                                         hidden_size=args.hidden_size, eval_every=args.eval_every,
-                                         eval_episodes=args.eval_episodes, fisher_fraction=args.fisher_fraction,
-                                         max_seconds=args.max_seconds, checkpoint_envs=args.checkpoint_envs)
+                                         resume=args.resume, devices=mesh, max_seconds=args.max_seconds,
+                                         checkpoint_envs=args.checkpoint_envs, **overrides)
         if not summary.get("finished", True):
             raise runner.OutOfTime(f"--max-seconds {args.max_seconds:g} passed at iteration "
                                    f"{summary['iterations_done']}/{summary['iterations_planned']} (checkpointed in "
@@ -537,6 +551,9 @@ def cmd_compare(args) -> None:
         if m not in methods.METHOD_NAMES:
             raise UsageError(f"unknown method {m!r}; expected among {', '.join(methods.TABLE1_METHODS)}")
     _check_iterations(args.iterations, train.TrainConfig.eval_every, ", which compare does not change")
+    for m in chosen:
+        if not m.startswith("bc"):
+            _checked_config(args.env, m, env, demos, {"num_iterations": args.iterations})
     root = runner.prepare_output(Path(args.out), args.overwrite) if args.out else None
     print(f"compare on {args.env}: {', '.join(chosen)}; {args.seeds} seeds each, vmapped in one program")
     results = {}

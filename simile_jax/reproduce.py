@@ -25,7 +25,7 @@ import time
 import tomllib
 from pathlib import Path
 
-from simile_jax import assets, checkpoint, data, envs, methods, runner, train
+from simile_jax import assets, checkpoint, checks, data, envs, methods, runner, train
 
 DEFAULT_GRID = Path(__file__).resolve().parent.parent / "experiments" / "table1.toml"
 SECTIONS = ("full", "ablation", "quick", "hidden", "hidden_mjx", "mjx_cpu")
@@ -89,7 +89,7 @@ def load_grid(path: Path = DEFAULT_GRID, section: str = "full") -> Grid:
     else:
         per_task = dict.fromkeys(tasks, seeds)
     for t, n in per_task.items():
-        if not isinstance(n, int) or isinstance(n, bool) or n < 1:
+        if not checks.is_count(n):
             raise ValueError(f"{where}: seeds must be integers >= 1; got {n!r} for {t}")
     for key in OVERRIDES:
         valid = _fraction if key == "fisher_fraction" else _positive
@@ -141,7 +141,7 @@ def config_overrides(grid: Grid, task: str) -> dict:
 
 def _positive(value) -> bool:
     """an integer >= 1"""
-    return isinstance(value, int) and not isinstance(value, bool) and value >= 1
+    return checks.is_count(value)
 
 
 def _fraction(value) -> bool:

@@ -20,7 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import simile_jax
-from simile_jax import assets, bc, checkpoint, data, envs, expert, methods, networks, policy_io, rollout, train
+from simile_jax import assets, bc, checkpoint, checks, data, envs, expert, methods, networks, policy_io, rollout, train
 
 
 def source_commit() -> str | None:
@@ -182,7 +182,7 @@ def run_training(config: train.TrainConfig, env, demos, seeds: int, seed: int = 
     if max_seconds is not None and not max_seconds > 0:
         raise ValueError(f"max_seconds must be > 0, got {max_seconds}")
     for name, value in (("seeds", seeds), ("chunk_evals", chunk_evals), ("checkpoint_every", checkpoint_every)):
-        if not isinstance(value, (int, np.integer)) or isinstance(value, bool) or value < 1:
+        if not checks.is_count(value):
             raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
     if config.num_iterations % chunk_iterations:
         raise ValueError(f"num_iterations ({config.num_iterations}) must be a multiple of eval_every * chunk_evals "

@@ -42,7 +42,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from simile_jax import advantages, classifier, data, networks, normalizer, rollout, trpo
+from simile_jax import advantages, checks, classifier, data, networks, normalizer, rollout, trpo
 
 METHODS = ("rl", "gail", "irl")
 
@@ -118,7 +118,7 @@ def validate_config(config: TrainConfig) -> None:
                  "lstm_unroll", "value_epochs", "value_minibatches", "classifier_steps", "cg_iters", "backtrack_iters",
                  "classifier_window"):
         value = getattr(config, name)
-        if not isinstance(value, (int, np.integer)) or isinstance(value, bool):
+        if not checks.is_int(value):
             raise ValueError(f"{name} must be an integer, got {value!r} ({type(value).__name__})")
         minimum = 0 if name == "classifier_window" else 1
         if value < minimum:

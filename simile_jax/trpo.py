@@ -43,6 +43,8 @@ import optax
 from jax import lax
 from jax.flatten_util import ravel_pytree
 
+from simile_jax import checks
+
 __all__ = [
     "TRPOConfig",
     "TRPOInfo",
@@ -239,11 +241,11 @@ def check_config(config: TRPOConfig) -> None:
     """ValueError naming the field of a `TRPOConfig` under which no step could be taken."""
     for name in ("cg_iters", "backtrack_iters"):
         value = getattr(config, name)
-        if not isinstance(value, int) or isinstance(value, bool) or value < 1:
+        if not checks.is_count(value):
             raise ValueError(f"TRPOConfig.{name} must be an integer >= 1, got {value!r}")
-    checks = {"max_kl": (lambda v: v > 0, "> 0"), "cg_damping": (lambda v: v >= 0, ">= 0"),
+    bounds = {"max_kl": (lambda v: v > 0, "> 0"), "cg_damping": (lambda v: v >= 0, ">= 0"),
               "backtrack_ratio": (lambda v: 0 < v < 1, "in (0, 1)")}
-    for name, (ok, what) in checks.items():
+    for name, (ok, what) in bounds.items():
         value = getattr(config, name)
         if isinstance(value, (int, float)) and not (math.isfinite(value) and ok(value)):
             raise ValueError(f"TRPOConfig.{name} must be {what}, got {value}")

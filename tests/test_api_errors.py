@@ -176,3 +176,11 @@ def test_env_step_refuses_a_float_discrete_action():
     with pytest.raises(ValueError, match=r"discrete action must be an integer in \[0, 2\), got dtype float32"):
         env.step(state, jnp.float32(0.7))
     env.step(state, 1)
+
+
+def test_counts_are_python_or_numpy_integers_never_bools_or_floats():
+    from simile_jax import checks
+
+    assert all(checks.is_count(v) for v in (1, 7, np.int32(3), np.int64(1)))
+    assert not any(checks.is_count(v) for v in (0, -2, True, np.bool_(True), 2.0, np.float32(2), "3", None))
+    assert checks.is_int(0) and checks.is_int(np.int64(-1)) and not checks.is_int(False)

@@ -471,6 +471,17 @@ def test_options_a_method_does_not_use(capsys, demos_file, tmp_path):
     assert not out.exists()
 
 
+@pytest.mark.parametrize("extra, fragment", [
+    (["--classifier-window", 7], "classifier_window must divide rollout_length (50)"),
+    (["--num-envs", 3], "num_envs * rollout_length (150) must be a multiple of value_minibatches"),
+])
+def test_impossible_config_is_refused_before_the_output_folder_is_made(capsys, demos_file, tmp_path, extra, fragment):
+    out = tmp_path / "o"
+    run_error(capsys, train_args(demos_file, out, "cartpole", "gail") + extra + ["--rollout-length", 50],
+              "gail on cartpole: " + fragment)
+    assert not out.exists()
+
+
 def test_iterations_not_a_multiple_of_the_evaluation_interval(capsys, demos_file, tmp_path):
     argv = train_args(demos_file, tmp_path / "o")
     argv[argv.index("--iterations") + 1] = 15
