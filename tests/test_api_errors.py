@@ -178,6 +178,17 @@ def test_env_step_refuses_a_float_discrete_action():
     env.step(state, 1)
 
 
+
+@pytest.mark.parametrize("task", ["cartpole", "acrobot", "mountaincar"])
+def test_env_step_reads_an_out_of_range_discrete_action_as_its_nearest(task):
+    env = envs.make(task)
+    state = env.reset(jax.random.key(0))
+    step = jax.jit(env.step)
+    for outside, nearest in ((env.action_size + 4, env.action_size - 1), (-3, 0)):
+        got, want = step(state, jnp.int32(outside)), step(state, jnp.int32(nearest))
+        np.testing.assert_array_equal(got.obs, want.obs)
+        np.testing.assert_array_equal(got.reward, want.reward)
+
 def test_counts_are_python_or_numpy_integers_never_bools_or_floats():
     from simile_jax import checks
 

@@ -264,7 +264,8 @@ class Env:
         Args:
           state: `EnvState` from `reset` or `step`.
           action: discrete tasks: int scalar in ``[0, action_size)`` (cast to int32; ValueError for a
-            float, but a value out of range is not caught: the task reads it as one of its actions);
+            float; a value out of range cannot be refused inside jit and is clipped into the range, where
+            gymnasium would raise);
             continuous tasks: float ``[action_size]``, clipped to [-1, 1].
 
         Returns:
@@ -331,8 +332,8 @@ class Env:
             if not jnp.issubdtype(action.dtype, jnp.integer):
                 raise ValueError(f"{self.name}: discrete action must be an integer in [0, {self.action_size}), got "
                                  f"dtype {action.dtype}")
-            # its value is not checked (it cannot be inside jit): the task reads any integer as one of its actions
-            return action.astype(jnp.int32)
+            # a value cannot be refused inside jit; clipping makes every task read it as its nearest action
+            return jnp.clip(action.astype(jnp.int32), 0, self.action_size - 1)
         action = jnp.asarray(action)
         if action.shape != (self.action_size,):
             raise ValueError(
