@@ -12,7 +12,7 @@ one chunk of seeds vmapped (`trainer.run` of one evaluation block), is built twi
 - `argument`: `trainer.run(state, 1, expert)`, the demonstrations an argument of the program
   (what `runner.run_training` and the other benchmarks do).
 
-Each row gives the demonstrations' size in MB (the classifier's padded copy, `trainer.expert`), the
+Each row gives the demonstrations' size in MB (the classifier's copy, `trainer.expert`), the
 seconds to trace and lower, to compile, the sizes in MB of the lowered StableHLO text and of the
 serialised executable (what a persistent compilation cache stores), the median seconds
 of a call after a warm-up, and the largest difference between the two programs' outputs (0 when

@@ -25,6 +25,7 @@ from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 import optax
 
 from simile_jax import adaboost
@@ -185,24 +186,38 @@ def make_irl(classifier: Classifier, window: int, learning_rate, num_steps: int 
     return _learner(classifier, window, optimizer, num_steps, loss_fn, reward_fn, fusion_reward)
 
 
-def sample_expert_windows(key: jax.Array, obs: jax.Array, actions: jax.Array, lengths: jax.Array,
-                          window: int, num_windows: int) -> SequenceBatch:
-    """`num_windows` random windows of `window` steps from expert trajectories, time-major.
+def expert_stream(obs, actions, lengths) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The K expert trajectories laid end to end, as `sample_expert_windows` reads them (numpy, once).
 
     Args:
-      obs: [K, T_max + window, O] (already normalised, zero-padded by at least `window` steps).
-      actions: [K, T_max + window] or [K, T_max + window, A].
+      obs: [K, T_max, O] trajectory-major and padded (`data.Demos`), already normalised.
+      actions: [K, T_max] or [K, T_max, A].
       lengths: [K] real lengths.
-    Each window starts uniformly in `[0, max(length - window, 0)]` of a uniformly drawn
-    trajectory; steps past the trajectory's end are masked out. The carry resets at the start.
+    Returns:
+      `(obs [N, O], actions [N] or [N, A], reset [N])`, N = sum(lengths): the real steps of trajectory
+      0, then 1, ..., with reset 1.0 at each trajectory's first step.
     """
-    key_traj, key_start = jax.random.split(key)
-    k = jax.random.randint(key_traj, (num_windows,), 0, lengths.shape[0])
-    max_start = jnp.maximum(lengths[k] - window, 0)
-    start = jnp.floor(jax.random.uniform(key_start, (num_windows,)) * (max_start + 1)).astype(jnp.int32)
-    t = start[None, :] + jnp.arange(window)[:, None]  # [W, N]
-    batch_obs = obs[k[None, :], t]
-    batch_action = actions[k[None, :], t]
-    mask = (t < lengths[k][None, :]).astype(jnp.float32)
-    reset = jnp.zeros((window, num_windows), jnp.float32).at[0].set(1.0)
-    return SequenceBatch(batch_obs, batch_action, reset, mask)
+    obs, actions, lengths = np.asarray(obs), np.asarray(actions), np.asarray(lengths)
+    real = np.arange(obs.shape[1])[None, :] < lengths[:, None]  # [K, T_max], row-major = trajectory order
+    reset = np.zeros(real.shape, np.float32)
+    reset[:, 0] = 1.0
+    return obs[real], actions[real], reset[real]
+
+
+def sample_expert_windows(key: jax.Array, obs: jax.Array, actions: jax.Array, reset: jax.Array,
+                          window: int, num_windows: int) -> SequenceBatch:
+    """`num_windows` random windows of `window` consecutive expert steps, time-major.
+
+    Args:
+      obs: [N, O], actions: [N] or [N, A], reset: [N]: the trajectories end to end (`expert_stream`).
+    Each window starts at a uniformly drawn step of the N and runs on into the next trajectories,
+    wrapping from the last step to the first, so every expert step is drawn equally often and at every
+    position of a window alike, as the policy's rollout windows are (they cross episode boundaries
+    too). The carry resets at a window's start and where a trajectory starts; no step is masked.
+    Windows that stayed inside one trajectory would see its first and last steps far less often than
+    its middle ones (a start state once in every L - W + 1 windows of its trajectory).
+    """
+    n = obs.shape[0]
+    start = jax.random.randint(key, (num_windows,), 0, n)
+    t = (start[None, :] + jnp.arange(window)[:, None]) % n  # [W, N]
+    return SequenceBatch(obs[t], actions[t], reset[t].at[0].set(1.0), jnp.ones(t.shape, jnp.float32))

@@ -177,27 +177,26 @@ class TrainState:
 
 
 class ExpertData(flax.struct.PyTreeNode):
-    """Expert windows' source, normalised for the classifier: obs [K, T_max + W, O], actions, lengths [K]."""
+    """The demonstrations as the classifier reads them: their real steps end to end
+    (`classifier.expert_stream`), obs [N, O] normalised by their own statistics, actions [N] or
+    [N, A], reset [N]; `obs_mean`, `obs_std` [O] normalise the policy's steps alike."""
 
     obs: jax.Array
     actions: jax.Array
-    lengths: jax.Array
+    reset: jax.Array
     obs_mean: jax.Array
     obs_std: jax.Array
 
 
-def expert_data(demos, window: int) -> ExpertData:
-    """Pads `demos` (trajectory-major, see data.py) by `window` steps and normalises by their stats."""
+def expert_data(demos) -> ExpertData:
+    """`demos` (trajectory-major, see data.py) as `ExpertData`, normalised by their stats."""
     mask = np.asarray(demos.mask, bool)
     obs = np.asarray(demos.obs, np.float32)
     mean = obs[mask].mean(axis=0)
     std = obs[mask].std(axis=0) + 1e-3
-    pad = [(0, 0), (0, window)]
-    obs = np.pad((obs - mean) / std * mask[..., None], pad + [(0, 0)])
-    actions = np.asarray(demos.actions)
-    actions = np.pad(actions, pad + [(0, 0)] * (actions.ndim - 2))
-    return ExpertData(jnp.asarray(obs), jnp.asarray(actions), jnp.asarray(demos.lengths, jnp.int32),
-                      jnp.asarray(mean), jnp.asarray(std))
+    obs, actions, reset = classifier.expert_stream((obs - mean) / std, demos.actions, demos.lengths)
+    return ExpertData(jnp.asarray(obs), jnp.asarray(actions), jnp.asarray(reset), jnp.asarray(mean),
+                      jnp.asarray(std))
 
 
 class Trainer(flax.struct.PyTreeNode):
@@ -316,7 +315,7 @@ def make_trainer(config: TrainConfig, env, demos=None, mesh: jax.sharding.Mesh |
     default_expert = None
     W = cfg.classifier_window or T
     if cfg.method != "rl":
-        default_expert = expert_data(data.check_fits(demos, env, source="make_trainer's demos"), W)
+        default_expert = expert_data(data.check_fits(demos, env, source="make_trainer's demos"))
         net = networks.make_classifier(cfg.classifier, env.observation_size, env.action_size, env.discrete,
                                        cfg.hidden_size, cfg.lstm_unroll)
         if cfg.method == "gail":
@@ -346,7 +345,7 @@ def make_trainer(config: TrainConfig, env, demos=None, mesh: jax.sharding.Mesh |
 
     def learned_reward(state, traj, key, expert):
         policy_batch = policy_windows((traj.obs - expert.obs_mean) / expert.obs_std, traj.action, traj.reset, W)
-        expert_batch = classifier.sample_expert_windows(key, expert.obs, expert.actions, expert.lengths, W,
+        expert_batch = classifier.sample_expert_windows(key, expert.obs, expert.actions, expert.reset, W,
                                                         B * (T // W))
         classifier_state, metrics = learner.update(state.classifier_state, expert_batch, policy_batch)
         return classifier_state, steps_of(learner.reward(classifier_state, policy_batch), T), metrics

@@ -61,14 +61,9 @@ class World:
         self.policy_test = jax.tree.map(lambda x: x[:, N_TRAIN:], both)
 
     def expert_windows(self, key, demos, n):
-        @jax.jit
-        def windows(key, stats, obs, mask, actions, lengths):
-            obs = normalizer.normalize(stats, obs) * mask[..., None]
-            obs = jnp.pad(obs, ((0, 0), (0, W), (0, 0)))  # at least W steps of padding
-            actions = jnp.pad(actions, ((0, 0), (0, W)))
-            return classifier.sample_expert_windows(key, obs, actions, lengths, W, n)
-
-        return windows(key, self.stats, demos.obs, demos.mask, demos.actions, demos.lengths)
+        obs = normalizer.normalize(self.stats, jnp.asarray(demos.obs))
+        stream = [jnp.asarray(x) for x in classifier.expert_stream(obs, demos.actions, demos.lengths)]
+        return jax.jit(classifier.sample_expert_windows, static_argnums=(4, 5))(key, *stream, W, n)
 
     def policy_windows(self, key, n, chunks=8):
         """n windows cut from a random-policy rollout of n / chunks envs x chunks * W steps (auto-reset).
@@ -146,40 +141,47 @@ def gail_loss(h_e, h_p, expert, policy):
 # ---------------------------------------------------------------------------------------------
 
 
-def test_sample_expert_windows_are_contiguous_slices():
+def test_expert_stream_lays_the_real_steps_end_to_end():
+    lengths = np.array([3, 1, 2])
+    obs = np.arange(3 * 4 * 2, dtype=np.float32).reshape(3, 4, 2)
+    actions = np.arange(12).reshape(3, 4)
+    s_obs, s_act, s_reset = classifier.expert_stream(obs, actions, lengths)
+    np.testing.assert_array_equal(s_obs, np.concatenate([obs[0, :3], obs[1, :1], obs[2, :2]]))
+    np.testing.assert_array_equal(s_act, [0, 1, 2, 4, 8, 9])
+    np.testing.assert_array_equal(s_reset, [1, 0, 0, 1, 1, 0])
+
+
+def test_sample_expert_windows_cover_every_step_alike():
     lengths = np.array([25, 8, 40])
-    t_pad = 40 + W
-    obs = np.zeros((3, t_pad, 4), np.float32)
-    actions = np.zeros((3, t_pad), np.int32)
-    for k, n in enumerate(lengths):
-        obs[k, :n, 0] = k + 1  # trajectory id (+1, so that padding reads 0)
-        obs[k, :n, 1] = np.arange(n)  # time
-        actions[k, :n] = (np.arange(n) + k) % 2
-    n_win = 3000
-    batch = jax.jit(classifier.sample_expert_windows, static_argnums=(4, 5))(
-        jax.random.key(0), jnp.asarray(obs), jnp.asarray(actions), jnp.asarray(lengths), W, n_win
-    )
+    n = int(lengths.sum())
+    obs = np.zeros((3, 40, 4), np.float32)
+    actions = np.zeros((3, 40), np.int32)
+    for k, length in enumerate(lengths):
+        obs[k, :length, 0] = k
+        obs[k, :length, 1] = np.arange(length)
+        actions[k, :length] = (np.arange(length) + k) % 2
+    stream = [jnp.asarray(x) for x in classifier.expert_stream(obs, actions, lengths)]
+    n_win = 4000
+    batch = jax.jit(classifier.sample_expert_windows, static_argnums=(4, 5))(jax.random.key(0), *stream, W, n_win)
     assert batch.obs.shape == (W, n_win, 4) and batch.action.shape == (W, n_win)
-    b_obs, b_act, mask = np.asarray(batch.obs), np.asarray(batch.action), np.asarray(batch.mask)
+    np.testing.assert_array_equal(batch.mask, np.ones((W, n_win)))
+    # the stream position of each window step, recovered from (trajectory, time)
+    offset = np.concatenate([[0], np.cumsum(lengths)[:-1]])
+    b_obs = np.asarray(batch.obs)
+    pos = offset[b_obs[..., 0].astype(int)] + b_obs[..., 1].astype(int)  # [W, N]
+    np.testing.assert_array_equal(pos, (pos[0][None, :] + np.arange(W)[:, None]) % n)  # consecutive, wrapping
+    k, t = b_obs[..., 0].astype(int), b_obs[..., 1].astype(int)
+    np.testing.assert_array_equal(batch.action, (t + k) % 2)
     np.testing.assert_array_equal(batch.reset[0], np.ones(n_win))
-    np.testing.assert_array_equal(batch.reset[1:], np.zeros((W - 1, n_win)))
-    k = b_obs[0, :, 0].astype(int) - 1  # [N] trajectory of each window (its first step is always real)
-    start = b_obs[0, :, 1].astype(int)
-    length = lengths[k]
-    assert np.all((0 <= start) & (start <= np.maximum(length - W, 0)))
-    t = start[None, :] + np.arange(W)[:, None]  # [W, N]
-    real = t < length[None, :]
-    np.testing.assert_array_equal(mask, real.astype(np.float32))
-    np.testing.assert_array_equal(b_obs[..., 1][real], t[real])
-    np.testing.assert_array_equal(b_obs[..., 0][real], np.broadcast_to(k + 1, (W, n_win))[real])
-    np.testing.assert_array_equal(b_obs[~real], 0.0)  # padding
-    np.testing.assert_array_equal(b_act[real], ((t + k[None, :]) % 2)[real])
-    assert real[:, k == 1].sum(0).max() == 8  # the short trajectory: 8 real steps, then padding
-    # every trajectory drawn about equally often, every start reached, including both ends
-    np.testing.assert_allclose(np.bincount(k, minlength=3) / n_win, 1 / 3, atol=0.04)
-    assert set(start[k == 0]) == set(range(0, 25 - W + 1))
-    assert set(start[k == 1]) == {0}
-    assert set(start[k == 2]) == set(range(0, 40 - W + 1))
+    np.testing.assert_array_equal(batch.reset[1:], (t[1:] == 0).astype(np.float32))  # where a trajectory starts
+    # window starts uniform over all N steps (chi-square, 72 degrees of freedom, 99.9% level: 116.1), so,
+    # windows being consecutive, every step is covered as often as any other, a first or last one too
+    starts = np.bincount(pos[0], minlength=n)
+    chi2 = ((starts - n_win / n) ** 2 / (n_win / n)).sum()
+    assert chi2 < 116.1, chi2
+    counts, expected = np.bincount(pos.ravel(), minlength=n), W * n_win / n
+    first, last = offset, offset + lengths - 1
+    assert counts[first].min() > 0.8 * expected and counts[last].min() > 0.8 * expected
 
 
 # ---------------------------------------------------------------------------------------------
