@@ -55,6 +55,8 @@ class ClassifierLearner(NamedTuple):
     init: Callable[[jax.Array], ClassifierState]
     update: Callable[[ClassifierState, SequenceBatch, SequenceBatch], tuple[ClassifierState, dict]]
     reward: Callable[[ClassifierState, SequenceBatch], jax.Array]
+    # the per-step outputs h [W, N] of a batch (> 0: "expert"), unfused, as the accuracies use them
+    scores: Callable[[ClassifierState, SequenceBatch], jax.Array]
 
 
 def _scores(classifier: Classifier, params, batch: SequenceBatch) -> jax.Array:
@@ -127,7 +129,10 @@ def _learner(classifier, window, optimizer, num_steps, loss_fn, reward_fn, fusio
             return reward_fn(scores)
         return reward_fn(scores) * adaboost.step_weights(state.alphas)[:, None]
 
-    return ClassifierLearner(init, update, reward)
+    def scores(state, batch):
+        return _scores(classifier, state.params, batch)
+
+    return ClassifierLearner(init, update, reward, scores)
 
 
 def make_gail(classifier: Classifier, window: int, learning_rate, num_steps: int = 1,

@@ -145,7 +145,8 @@ def _check_finite(metrics: dict, first_iteration: int, checkpoint_dir, last_save
 
 def run_training(config: train.TrainConfig, env, demos, seeds: int, seed: int = 0, log=print,
                  chunk_evals: int = 1, checkpoint_dir=None, checkpoint_every: int = 1, max_to_keep: int = 2,
-                 resume: bool = False, devices=None, max_seconds: float | None = None, checkpoint_envs: bool = True):
+                 resume: bool = False, devices=None, max_seconds: float | None = None, checkpoint_envs: bool = True,
+                 held_out_demos=None):
     """Trains `seeds` seeds vmapped in one program; returns `(state, metrics)`, leading axis [S]: the
     metrics as numpy, the state as jax arrays on the devices (laid out as described below).
 
@@ -171,6 +172,9 @@ def run_training(config: train.TrainConfig, env, demos, seeds: int, seed: int = 
     that ends past it, saves a checkpoint there (with `checkpoint_dir`) and returns the iterations
     done so far (`metrics` then cover fewer than `config.num_iterations`); `resume=True` continues it.
 
+    `held_out_demos`: demonstrations the classifier does not train on, scored every iteration
+    (`train.make_trainer`); `train_imitation` passes the test part of `data.train_test_split`.
+
     `devices` (`train.make_mesh`: None for all visible, an int N for the first N, a list of devices
     or a `Mesh`): the env batch of every seed is sharded over them, one program for one device or
     many (`docs/devices.md`); the state's rollout leaves `[S, B, ...]` are split along B, everything
@@ -188,7 +192,7 @@ def run_training(config: train.TrainConfig, env, demos, seeds: int, seed: int = 
         raise ValueError(f"num_iterations ({config.num_iterations}) must be a multiple of eval_every * chunk_evals "
                          f"({chunk_iterations})")
     mesh = train.make_mesh(devices)
-    trainer = train.make_trainer(config, env, demos, mesh)
+    trainer = train.make_trainer(config, env, demos, mesh, held_out_demos)
     keys = jax.random.split(jax.random.key(seed), seeds)
     shardings = train.state_shardings(jax.eval_shape(jax.vmap(trainer.init), keys), mesh, env_axis=1)
     replicated = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec())
@@ -255,7 +259,7 @@ def run_training(config: train.TrainConfig, env, demos, seeds: int, seed: int = 
             last = done == config.num_iterations or out_of_time
             if ckpt is not None and ((c + 1) % checkpoint_every == 0 or last):
                 if len(chunks) > 1:
-                    chunks = [jax.tree.map(lambda *xs: np.concatenate(xs, axis=1), *chunks)]
+                    chunks = [join_chunks(chunks)]
                 path = ckpt.save(done, _saved_part(state, checkpoint_envs), chunks[0], info)
                 last_saved = done
                 calls[-1].update(to_iteration=done, seconds=time.time() - call_start)
@@ -267,13 +271,32 @@ def run_training(config: train.TrainConfig, env, demos, seeds: int, seed: int = 
     finally:
         if ckpt is not None:
             ckpt.close()
-    metrics = jax.tree.map(lambda *xs: np.concatenate(xs, axis=1), *chunks)
+    metrics = join_chunks(chunks)
     metrics["chunk_seconds"] = np.asarray(seconds)  # wall seconds of each chunk run by this call
     if ckpt is None:
         calls[-1].update(to_iteration=done, seconds=time.time() - call_start)
     # every call that trained the run (`checkpoint.write_calls`): a killed call counts up to its last save
     metrics["calls"] = calls
     return state, metrics
+
+
+def join_chunks(chunks: list[dict]) -> dict:
+    """Chunks of metrics (`{"train": {name: [S, I, ...]}, "eval": {...}}`) joined along the iteration
+    axis. A metric the latest chunk has and an earlier one lacks (one added to the code after a
+    checkpoint of a resumed run was written) is NaN over the earlier chunk's iterations."""
+    joined = {}
+    for group, latest in chunks[-1].items():
+        joined[group] = {}
+        for name, x in latest.items():
+            parts = []
+            for chunk in chunks:
+                part = chunk[group].get(name)
+                if part is None:
+                    some = next(iter(chunk[group].values()))
+                    part = np.full(np.shape(some)[:2] + np.shape(x)[2:], np.nan, np.float32)
+                parts.append(np.asarray(part))
+            joined[group][name] = np.concatenate(parts, axis=1)
+    return joined
 
 
 def _saved_part(state: train.TrainState, checkpoint_envs: bool) -> train.TrainState:
@@ -448,12 +471,13 @@ def train_imitation(task: str, method: str, env, demos, seeds: int, out: Path | 
     checkpoint holds it) and returns `{"finished": False, "iterations_done", "iterations_planned"}`."""
     if env.name != task:
         raise ValueError(f"train_imitation: env {env.name!r} is not task {task!r}, whose defaults it would take")
-    train_demos, _ = data.train_test_split(demos)
+    train_demos, test_demos = data.train_test_split(demos)
     config = config_for(task, method, env, demos, **overrides)
     t0 = time.time()
     state, metrics = run_training(config, env, train_demos, seeds, seed, log, checkpoint_dir=checkpoint_dir,
                                   checkpoint_every=checkpoint_every, resume=resume, devices=devices,
-                                  max_seconds=max_seconds, checkpoint_envs=checkpoint_envs)
+                                  max_seconds=max_seconds, checkpoint_envs=checkpoint_envs,
+                                  held_out_demos=test_demos)
     elapsed = time.time() - t0
     iterations_done = int(np.asarray(metrics["eval"]["eval/iteration"])[0, -1])
     if iterations_done < config.num_iterations:

@@ -179,24 +179,36 @@ class TrainState:
 class ExpertData(flax.struct.PyTreeNode):
     """The demonstrations as the classifier reads them: their real steps end to end
     (`classifier.expert_stream`), obs [N, O] normalised by their own statistics, actions [N] or
-    [N, A], reset [N]; `obs_mean`, `obs_std` [O] normalise the policy's steps alike."""
+    [N, A], reset [N]; `obs_mean`, `obs_std` [O] normalise the policy's steps alike. `held_out`:
+    the held-out demonstrations' `(obs [M, O], actions, reset [M])` the same way (normalised by the
+    training demonstrations' statistics), or None."""
 
     obs: jax.Array
     actions: jax.Array
     reset: jax.Array
     obs_mean: jax.Array
     obs_std: jax.Array
+    held_out: tuple | None = None
 
 
-def expert_data(demos) -> ExpertData:
-    """`demos` (trajectory-major, see data.py) as `ExpertData`, normalised by their stats."""
+def expert_data(demos, held_out_demos=None) -> ExpertData:
+    """`demos` (trajectory-major, see data.py) as `ExpertData`, normalised by their stats, with
+    `held_out_demos` (if given) normalised alike."""
     mask = np.asarray(demos.mask, bool)
     obs = np.asarray(demos.obs, np.float32)
     mean = obs[mask].mean(axis=0)
     std = obs[mask].std(axis=0) + 1e-3
-    obs, actions, reset = classifier.expert_stream((obs - mean) / std, demos.actions, demos.lengths)
-    return ExpertData(jnp.asarray(obs), jnp.asarray(actions), jnp.asarray(reset), jnp.asarray(mean),
-                      jnp.asarray(std))
+
+    def stream(d):
+        obs, actions, reset = classifier.expert_stream((np.asarray(d.obs, np.float32) - mean) / std, d.actions,
+                                                       d.lengths)
+        return jnp.asarray(obs), jnp.asarray(actions), jnp.asarray(reset)
+
+    held_out = None if held_out_demos is None else stream(held_out_demos)
+    return ExpertData(*stream(demos), jnp.asarray(mean), jnp.asarray(std), held_out)
+
+
+HELD_OUT_WINDOWS = 1024  # held-out expert windows scored per iteration (`classifier/held_out_expert_accuracy`)
 
 
 class Trainer(flax.struct.PyTreeNode):
@@ -279,8 +291,15 @@ def shard_state(state, mesh: jax.sharding.Mesh, env_axis: int = 0):
     return jax.device_put(state, state_shardings(state, mesh, env_axis))
 
 
-def make_trainer(config: TrainConfig, env, demos=None, mesh: jax.sharding.Mesh | None = None) -> Trainer:
+def make_trainer(config: TrainConfig, env, demos=None, mesh: jax.sharding.Mesh | None = None,
+                 held_out_demos=None) -> Trainer:
     """Builds the pure functions of a run of `config` on `env`, imitating `demos` unless method is "rl".
+
+    `held_out_demos` (the test part of `data.train_test_split`): demonstrations the classifier never
+    trains on; each iteration then logs `classifier/held_out_expert_accuracy`, the share of the
+    steps of `HELD_OUT_WINDOWS` random windows of them that the updated classifier calls "expert",
+    beside `classifier/expert_accuracy` on its training windows (a gap between the two is
+    overfitting to the K demonstrations). It changes nothing else: no draw of the run's keys moves.
 
     With `mesh` (`make_mesh`), the rollout state's env axis is constrained to the mesh's `"envs"`
     axis wherever it is made (`init`, each `iteration`), also under `vmap` over seeds; ValueError if
@@ -315,7 +334,9 @@ def make_trainer(config: TrainConfig, env, demos=None, mesh: jax.sharding.Mesh |
     default_expert = None
     W = cfg.classifier_window or T
     if cfg.method != "rl":
-        default_expert = expert_data(data.check_fits(demos, env, source="make_trainer's demos"))
+        if held_out_demos is not None:
+            held_out_demos = data.check_fits(held_out_demos, env, source="make_trainer's held_out_demos")
+        default_expert = expert_data(data.check_fits(demos, env, source="make_trainer's demos"), held_out_demos)
         net = networks.make_classifier(cfg.classifier, env.observation_size, env.action_size, env.discrete,
                                        cfg.hidden_size, cfg.lstm_unroll)
         if cfg.method == "gail":
@@ -348,6 +369,10 @@ def make_trainer(config: TrainConfig, env, demos=None, mesh: jax.sharding.Mesh |
         expert_batch = classifier.sample_expert_windows(key, expert.obs, expert.actions, expert.reset, W,
                                                         B * (T // W))
         classifier_state, metrics = learner.update(state.classifier_state, expert_batch, policy_batch)
+        if expert.held_out is not None:
+            held_out = classifier.sample_expert_windows(jax.random.fold_in(key, 1), *expert.held_out, W,
+                                                        HELD_OUT_WINDOWS)
+            metrics["held_out_expert_accuracy"] = jnp.mean(learner.scores(classifier_state, held_out) > 0)
         return classifier_state, steps_of(learner.reward(classifier_state, policy_batch), T), metrics
 
     def iteration(state: TrainState, expert: ExpertData | None = None):
@@ -561,18 +586,19 @@ def iterations_to_fraction(eval_return, eval_iteration, fraction, expert_score, 
     return jnp.where(jnp.any(reached), eval_iteration[jnp.argmax(reached)], -1)
 
 
-def make_train(config: TrainConfig, env, demos=None, mesh: jax.sharding.Mesh | None = None):
+def make_train(config: TrainConfig, env, demos=None, mesh: jax.sharding.Mesh | None = None, held_out_demos=None):
     """A pure `train(key, expert=None) -> (TrainState, metrics)` running `config.num_iterations`
     iterations; `expert` as in `make_trainer` (the returned function's `.expert` attribute holds
     the trainer's, to pass as an argument under `jit`).
 
-    `mesh`: shard the env batch over its devices (see `make_trainer`, `docs/devices.md`).
+    `mesh`: shard the env batch over its devices (see `make_trainer`, `docs/devices.md`);
+    `held_out_demos`: see `make_trainer`.
 
     `metrics["train"]` holds per-iteration arrays `[num_iterations]`, `metrics["eval"]` the
     evaluations `[num_iterations // eval_every]`, and `metrics["convergence"]` the first evaluated
     iteration reaching 90% and 95% of the expert's normalised score (-1 if never).
     """
-    trainer = make_trainer(config, env, demos, mesh)
+    trainer = make_trainer(config, env, demos, mesh, held_out_demos)
 
     def train(key, expert: ExpertData | None = None):
         state, metrics = trainer.run(trainer.init(key), config.num_iterations // config.eval_every, expert)

@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from simile_jax import data, envs, expert, networks, normalizer, train
+from simile_jax import classifier, data, envs, expert, networks, normalizer, train
 
 
 @pytest.fixture(scope="module")
@@ -248,3 +248,44 @@ def test_classifier_window_scores_each_window_from_a_fresh_carry(env, demos):
     state, metrics = jax.jit(trainer.iteration)(jax.jit(trainer.init)(jax.random.key(0)))
     assert state.classifier_state.alphas.shape == (W,)
     assert np.isfinite(float(metrics["reward_mean"])) and np.isfinite(float(metrics["trpo/kl"]))
+
+
+@pytest.mark.parametrize("switches", [SIMILE, dict(method="irl")], ids=["gail+simile", "irl"])
+def test_held_out_expert_accuracy_scores_held_out_windows_and_moves_nothing_else(env, demos, switches):
+    """`classifier/held_out_expert_accuracy` is the updated classifier's share of "expert" calls on
+    `HELD_OUT_WINDOWS` windows of the held-out demonstrations (recomputed here from the same key), and
+    the run with it computes what the run without it computes."""
+    config = small_config(**switches)
+    train_demos, test_demos = data.train_test_split(demos)
+    plain = train.make_trainer(config, env, train_demos)
+    scored = train.make_trainer(config, env, train_demos, held_out_demos=test_demos)
+    state = jax.jit(plain.init)(jax.random.key(5))
+    new_plain, m_plain = jax.jit(plain.iteration)(state)
+    new_scored, m_scored = jax.jit(scored.iteration)(state)
+    assert "classifier/held_out_expert_accuracy" not in m_plain
+    for a, b in zip(jax.tree.leaves(new_plain), jax.tree.leaves(new_scored), strict=True):
+        if not jax.dtypes.issubdtype(a.dtype, jax.dtypes.prng_key):
+            np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-6, atol=1e-7)
+    # the reference: the held-out stream, the iteration's expert key folded with 1, the new parameters
+    held_out = scored.expert.held_out
+    assert held_out[0].shape == (int(test_demos.lengths.sum()), 4)
+    key_expert = jax.random.split(state.key, 4)[2]
+    window = config.classifier_window or config.rollout_length
+    batch = classifier.sample_expert_windows(jax.random.fold_in(key_expert, 1), *held_out, window,
+                                             train.HELD_OUT_WINDOWS)
+    net = networks.make_classifier(config.classifier, 4, 2, True, config.hidden_size)
+    h = net.sequence(new_scored.classifier_state.params, net.initial_carry(batch.obs.shape[1]), batch.obs,
+                     batch.action, batch.reset)
+    np.testing.assert_allclose(float(m_scored["classifier/held_out_expert_accuracy"]), float(jnp.mean(h > 0)),
+                               rtol=1e-6)
+
+
+def test_join_chunks_fills_a_metric_an_older_checkpoint_lacks_with_nan():
+    from simile_jax import runner
+
+    old = {"train": {"a": np.ones((2, 3))}, "eval": {"r": np.zeros((2, 1))}}
+    new = {"train": {"a": np.full((2, 2), 2.0), "b": np.full((2, 2), 5.0)}, "eval": {"r": np.ones((2, 1))}}
+    joined = runner.join_chunks([old, new])
+    np.testing.assert_array_equal(joined["train"]["a"], [[1, 1, 1, 2, 2]] * 2)
+    np.testing.assert_array_equal(joined["train"]["b"], [[np.nan] * 3 + [5, 5]] * 2)
+    np.testing.assert_array_equal(joined["eval"]["r"], [[0, 1]] * 2)
