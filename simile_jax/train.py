@@ -208,7 +208,9 @@ def expert_data(demos, held_out_demos=None) -> ExpertData:
     return ExpertData(*stream(demos), jnp.asarray(mean), jnp.asarray(std), held_out)
 
 
-HELD_OUT_WINDOWS = 1024  # held-out expert windows scored per iteration (`classifier/held_out_expert_accuracy`)
+# held-out expert windows scored per iteration (`classifier/held_out_expert_accuracy`), at most as many as the
+# classifier's training batch (B T / W), so the scoring costs at most one forward pass of that batch
+HELD_OUT_WINDOWS = 1024
 
 
 class Trainer(flax.struct.PyTreeNode):
@@ -297,7 +299,7 @@ def make_trainer(config: TrainConfig, env, demos=None, mesh: jax.sharding.Mesh |
 
     `held_out_demos` (the test part of `data.train_test_split`): demonstrations the classifier never
     trains on; each iteration then logs `classifier/held_out_expert_accuracy`, the share of the
-    steps of `HELD_OUT_WINDOWS` random windows of them that the updated classifier calls "expert",
+    steps of `min(HELD_OUT_WINDOWS, B T / W)` random windows of them that the updated classifier calls "expert",
     beside `classifier/expert_accuracy` on its training windows (a gap between the two is
     overfitting to the K demonstrations). It changes nothing else: no draw of the run's keys moves.
 
@@ -371,7 +373,7 @@ def make_trainer(config: TrainConfig, env, demos=None, mesh: jax.sharding.Mesh |
         classifier_state, metrics = learner.update(state.classifier_state, expert_batch, policy_batch)
         if expert.held_out is not None:
             held_out = classifier.sample_expert_windows(jax.random.fold_in(key, 1), *expert.held_out, W,
-                                                        HELD_OUT_WINDOWS)
+                                                        min(HELD_OUT_WINDOWS, B * (T // W)))
             metrics["held_out_expert_accuracy"] = jnp.mean(learner.scores(classifier_state, held_out) > 0)
         return classifier_state, steps_of(learner.reward(classifier_state, policy_batch), T), metrics
 

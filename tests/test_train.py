@@ -253,7 +253,7 @@ def test_classifier_window_scores_each_window_from_a_fresh_carry(env, demos):
 @pytest.mark.parametrize("switches", [SIMILE, dict(method="irl")], ids=["gail+simile", "irl"])
 def test_held_out_expert_accuracy_scores_held_out_windows_and_moves_nothing_else(env, demos, switches):
     """`classifier/held_out_expert_accuracy` is the updated classifier's share of "expert" calls on
-    `HELD_OUT_WINDOWS` windows of the held-out demonstrations (recomputed here from the same key), and
+    as many windows of the held-out demonstrations as it trains on (recomputed here from the same key), and
     the run with it computes what the run without it computes."""
     config = small_config(**switches)
     train_demos, test_demos = data.train_test_split(demos)
@@ -271,8 +271,8 @@ def test_held_out_expert_accuracy_scores_held_out_windows_and_moves_nothing_else
     assert held_out[0].shape == (int(test_demos.lengths.sum()), 4)
     key_expert = jax.random.split(state.key, 4)[2]
     window = config.classifier_window or config.rollout_length
-    batch = classifier.sample_expert_windows(jax.random.fold_in(key_expert, 1), *held_out, window,
-                                             train.HELD_OUT_WINDOWS)
+    count = min(train.HELD_OUT_WINDOWS, config.num_envs * (config.rollout_length // window))
+    batch = classifier.sample_expert_windows(jax.random.fold_in(key_expert, 1), *held_out, window, count)
     net = networks.make_classifier(config.classifier, 4, 2, True, config.hidden_size)
     h = net.sequence(new_scored.classifier_state.params, net.initial_carry(batch.obs.shape[1]), batch.obs,
                      batch.action, batch.reset)
