@@ -50,10 +50,13 @@ class TaskDefaults(NamedTuple):
     num_iterations: int  # imitation iterations
     expert_iterations: int  # TRPO iterations of the expert on the true reward
     # Discriminator / reward-net Adam learning rate. Acrobot's 1e-4 comes from a sweep on 3 seeds
-    # (experiments/results/acrobot_sweep_classifier_lr*): at 1e-3 GAIL+SIMILE rose to 0.96 of the
-    # expert by iteration 50, then drifted to 0.88; at 1e-4 it ended at 0.98, GAIL at 0.99.
-    # MountainCar's, the same way (experiments/results/mountaincar_sweep_classifier_lr, 3 seeds,
-    # 150 iterations): GAIL+SIMILE ended at 0.958 of the expert at 1e-4, 0.868 at 3e-4, 0.694 at 1e-3.
+    # with the old expert windows (experiments/results/acrobot_sweep_classifier_lr*, as committed
+    # in 9026d68): at 1e-3 GAIL+SIMILE rose to 0.96 of the expert by iteration 50, then drifted to
+    # 0.88; at 1e-4 it ended at 0.98, GAIL at 0.99. MountainCar's, the same way (old windows, 3
+    # seeds, 150 iterations): GAIL+SIMILE ended at 0.958 at 1e-4, 0.868 at 3e-4, 0.694 at 1e-3.
+    # Both GAIL+SIMILE sweeps rerun with the new windows (2026-12-20, the folders now): MountainCar
+    # 1.006 at 1e-4, 1.035 at 3e-4, 0.940 at 1e-3; Acrobot 1e-4 and 3e-4 level over the last five
+    # evaluations (0.950 and 0.960), so 1e-4 stays.
     # The MuJoCo tasks' 1e-4 comes from hopper alone (experiments/results/hopper_classifier_lr_cpu,
     # one seed per run, 64 envs, 250 iterations on the CPU): at 1e-3 the LSTM discriminator told the
     # policy's windows from the expert's almost perfectly and GAIL+SIMILE stayed near a return of
