@@ -56,7 +56,7 @@ class TaskDefaults(NamedTuple):
     # seeds, 150 iterations): GAIL+SIMILE ended at 0.958 at 1e-4, 0.868 at 3e-4, 0.694 at 1e-3.
     # Both GAIL+SIMILE sweeps rerun with the new windows (2026-12-20, the folders now): MountainCar
     # 1.006 at 1e-4, 1.035 at 3e-4, 0.940 at 1e-3; Acrobot 1e-4 and 3e-4 level over the last five
-    # evaluations (0.950 and 0.960), so 1e-4 stays.
+    # evaluations (0.950 and 0.960), and GAIL's 1e-4 and 1e-3 too (0.963 and 0.947), so 1e-4 stays.
     # The MuJoCo tasks' 1e-4 comes from hopper alone (experiments/results/hopper_classifier_lr_cpu,
     # one seed per run, 64 envs, 250 iterations on the CPU): at 1e-3 the LSTM discriminator told the
     # policy's windows from the expert's almost perfectly and GAIL+SIMILE stayed near a return of
