@@ -8,9 +8,10 @@ cells are normalised against the expert evaluated on the same shift, as `evaluat
 """
 
 import json
-import math
 import sys
 from pathlib import Path
+
+from simile_jax.report import confidence_interval
 
 METHODS = [  # (method folder, label, policy / classifier / fusion)
     ("bc", "BC", "MLP"),
@@ -24,8 +25,6 @@ METHODS = [  # (method folder, label, policy / classifier / fusion)
     ("irl+simile", "IRL+SIMILE", "LSTM / LSTM / AdaBoost"),
 ]
 TASKS = ["cartpole-po", "acrobot-po"]
-# 0.975 quantile of Student's t, by degrees of freedom
-T975 = {1: 12.706, 2: 4.303, 3: 3.182, 4: 2.776, 5: 2.571, 6: 2.447, 7: 2.365, 8: 2.306, 9: 2.262}
 
 
 def mean_halfwidth(values: list[float]) -> str:
@@ -33,9 +32,8 @@ def mean_halfwidth(values: list[float]) -> str:
     n = len(values)
     if not 2 <= n <= 10:
         raise ValueError(f"need 2 to 10 seeds for the t table, got {n}")
-    mean = sum(values) / n
-    std = math.sqrt(sum((v - mean) ** 2 for v in values) / (n - 1))
-    return f"{mean:.3f} +- {T975[n - 1] * std / math.sqrt(n):.3f}"
+    mean, half = confidence_interval(values)
+    return f"{mean:.3f} +- {half:.3f}"
 
 
 def load(results: Path, task: str, method: str) -> dict | None:
