@@ -162,5 +162,30 @@ E)  # issue 5: a MuJoCo expert by TRPO: bash gpu_batch.sh E TASK SECONDS [ENVS] 
     cp /tmp/run.log "$dir/expert_$(date +%H%M%S).log"
     tar -cf "$OUT/expert_$task.tar" -C /tmp/experts --exclude checkpoints "$task"
     ;;
+EX) # issue 37: MuJoCo experts by TRPO, several at once on one GPU (one process each; a batched MJX step
+    # leaves most of the GPU idle): bash gpu_batch.sh EX SECONDS TASK... [ENVS=4096 ROLLOUT=20 in the env]
+    # Each trains toward 5,000 iterations and stops after the 100-iteration block that passes SECONDS
+    # (compile included). Checkpoints leave the env states out (--checkpoint-without-envs), so they are
+    # small: $OUT/expert_TASK.tar holds the expert, its log and its checkpoints. A carried
+    # .gpu_state/expert_TASK.tar (a previous call's, copied there) is resumed from.
+    shift; seconds=$1; shift; envs=${ENVS:-4096}; rollout=${ROLLOUT:-20}; n=$#
+    mkdir -p /tmp/experts
+    nvidia-smi --query-gpu=utilization.gpu,memory.used --format=csv,noheader -l 10 > "$OUT/gpu_util.csv" 2>&1 &
+    smi=$!; pids=()
+    for task in "$@"; do
+        dir=/tmp/experts/$task; resume=
+        if [ -f ".gpu_state/expert_$task.tar" ] && [ ! -d "$dir" ]; then tar -xf ".gpu_state/expert_$task.tar" -C /tmp/experts; fi
+        if [ -d "$dir/checkpoints" ]; then resume=--resume; fi
+        ( XLA_PYTHON_CLIENT_MEM_FRACTION=$(python3 -c "print(round(0.9/$n, 3))") timeout $((seconds + 170)) \
+            python3 -m simile_jax.cli expert --env "$task" --out "$dir" --iterations 5000 --num-envs "$envs" \
+            --rollout-length "$rollout" --eval-every 100 --checkpoint-every 1 --max-kl 0.02 --eval-episodes 50 \
+            --checkpoint-without-envs --max-seconds "$seconds" $resume 2>&1 | grep --line-buffered -v "Failed to import" \
+            | while IFS= read -r line; do echo "$(date +%T) $line"; done > "/tmp/expert_$task.log"
+          mkdir -p "$dir"; cp "/tmp/expert_$task.log" "$dir/expert_$(date +%H%M%S).log"
+          tar -cf "$OUT/expert_$task.tar" -C /tmp/experts "$task" ) &
+        pids+=($!)
+    done
+    wait "${pids[@]}"; kill $smi; for task in "$@"; do echo "== $task"; tail -4 "/tmp/expert_$task.log"; done
+    ;;
 *) echo "unknown part $1"; exit 2 ;;
 esac
