@@ -10,6 +10,12 @@ after Brax built its ``System`` (MuJoCo's mass-derived constants recomputed; ine
 `position_indices` gives the joint-position part of hopper's and walker2d's observation (the
 ``*-po`` variants).
 
+Start height: Brax's ant model starts its torso at z = 0.55 (``init_qpos`` in its ant.xml), where the
+reset noise (+-0.1) puts the legs into the floor; MJX's one-iteration contact solve then throws the
+body up or sinks it, and 14% of episodes end within 60 steps under the zero action (256 resets;
+none at 0.65 or 0.75). Our ant starts at z = 0.75, the height of its XML body and of gymnasium's
+Ant-v5 (`DEFAULT_SYSTEM_OVERRIDES`; ``start_height=0.55`` gives Brax's).
+
 Rewards, terminations and observations are Brax's (``terminate_when_unhealthy`` etc. as in each
 Brax class; they differ from Gym's MuJoCo v4/v5 tasks). Actions are float32 ``[action_size]`` in
 [-1, 1] (Brax's actuator ranges).
@@ -28,7 +34,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-__all__ = ["MJXTask", "BRAX_NAMES", "SYSTEM_OVERRIDES", "make_task", "override_names", "position_indices",
+__all__ = ["MJXTask", "BRAX_NAMES", "DEFAULT_SYSTEM_OVERRIDES", "SYSTEM_OVERRIDES", "make_task", "override_names", "position_indices",
            "scale_body_mass"]
 
 # our name -> Brax registry name (brax.envs._envs)
@@ -79,12 +85,33 @@ def scale_body_mass(sys, body: str, scale: float):
     return sys.replace(**changed, link=link, dof=dof, mj_model=new)
 
 
+def set_start_height(sys, height: float):
+    """Brax ``System`` ``sys`` whose initial state (``init_q``) has its free root body at height ``height`` (m).
+
+    Raises:
+      ValueError: ``height`` is not a finite number > 0, or the model's first joint is not a free joint
+        (hopper, walker2d and halfcheetah stand on slide and hinge joints).
+    """
+    import mujoco
+
+    if isinstance(height, bool) or not isinstance(height, int | float | np.floating | np.integer) \
+            or not (math.isfinite(height) and height > 0):
+        raise ValueError(f"start_height must be a finite number > 0, got {height!r}")
+    if sys.mj_model.njnt == 0 or sys.mj_model.jnt_type[0] != mujoco.mjtJoint.mjJNT_FREE:
+        raise ValueError("start_height needs a model whose root joint is free (ant, humanoid)")
+    return sys.replace(init_q=jnp.asarray(sys.init_q).at[2].set(float(height)))
+
+
 # Overrides of our own that change the Brax ``System`` after construction, for shifted-dynamics
 # experiments. Each maps an override name to ``fn(sys, value) -> sys``; `_apply_system_overrides`
 # applies them.
 SYSTEM_OVERRIDES: dict[str, Any] = {
     "torso_mass_scale": lambda sys, scale: scale_body_mass(sys, "torso", scale),
+    "start_height": set_start_height,
 }
+
+# System overrides every task gets unless the caller gives its own value (module docstring).
+DEFAULT_SYSTEM_OVERRIDES: dict[str, dict[str, Any]] = {"ant": {"start_height": 0.75}}
 
 
 def _brax_env_class(name: str):
@@ -175,7 +202,8 @@ class MJXTask:
 def make_task(name: str, **overrides) -> MJXTask:
     """Builds the Brax env for our task ``name`` with ``overrides`` (validated by the caller)."""
     cls = _brax_env_class(name)
-    system = {k: overrides.pop(k) for k in list(overrides) if k in SYSTEM_OVERRIDES}
+    system = {**DEFAULT_SYSTEM_OVERRIDES.get(name, {}),
+              **{k: overrides.pop(k) for k in list(overrides) if k in SYSTEM_OVERRIDES}}
     kwargs = {"backend": "mjx", **overrides}
     try:
         with warnings.catch_warnings():
