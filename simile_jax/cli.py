@@ -25,8 +25,13 @@ the expert as it is then; `--resume` continues it toward `--iterations`.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
+import os
+import shlex
+import signal
 import sys
+import threading
 import time
 import warnings
 from pathlib import Path
@@ -34,10 +39,80 @@ from pathlib import Path
 EXIT_USAGE = 2
 EXIT_FAILED = 1
 EXIT_UNFINISHED = 75  # train / reproduce --max-seconds: the budget ran out; the run can go on (EX_TEMPFAIL)
+EXIT_INTERRUPTED = 130  # Ctrl-C (128 + SIGINT), as a shell reports a process that SIGINT ended
 
 
 class UsageError(Exception):
     """A mistake of the user's: printed as one line, exit status 2."""
+
+
+class Interrupted(Exception):
+    """Ctrl-C stopped a run at a chunk boundary, checkpointed."""
+
+
+class _Session:
+    """A command's console and Ctrl-C.
+
+    `log` prints a line at once (flushed, so that a pipe or a file follows the run); on a terminal a rich
+    progress bar of the iterations sits under the lines, fed by `progress` (a `run_training` progress_fn).
+    Ctrl-C: the first, once a chunk has finished in a run that checkpoints (`waits`), asks the run to stop
+    at the end of its chunk (`should_stop`), where it is checkpointed; otherwise, or the second time, it
+    stops at once (KeyboardInterrupt). `on_first_chunk` callables run after the first chunk of a run
+    (`runner.OutputFolder.commit`).
+    """
+
+    def __init__(self, bar: bool):
+        self.presses, self.chunks, self.waits = 0, 0, False
+        self.on_first_chunk = []
+        self._bar, self._task, self._old_handler = None, None, None
+        if bar:
+            from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
+
+            self._bar = Progress(TextColumn("iterations"), BarColumn(), MofNCompleteColumn(),
+                                 TextColumn("{task.fields[status]}"))
+
+    def __enter__(self) -> _Session:
+        if threading.current_thread() is threading.main_thread():
+            self._old_handler = signal.signal(signal.SIGINT, self._interrupt)
+        if self._bar is not None:
+            self._bar.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self._bar is not None:
+            self._bar.stop()
+        if self._old_handler is not None:
+            signal.signal(signal.SIGINT, self._old_handler)
+
+    def log(self, line: str) -> None:
+        if self._bar is not None:
+            self._bar.console.print(line, markup=False, highlight=False, soft_wrap=True)
+        else:
+            print(line, flush=True)
+
+    def progress(self, iteration: int, metrics: dict) -> None:
+        from simile_jax import runner
+
+        self.chunks += 1
+        if self.chunks == 1:
+            for fn in self.on_first_chunk:
+                fn()
+        if self._bar is not None:
+            status = (f"return {metrics['eval/return_mean']:.2f}  {metrics['env_steps_per_second']:,.0f} env steps/s  "
+                      f"{runner.duration(metrics['seconds_left'])} left")
+            if self._task is None or iteration < self._bar.tasks[self._task].completed:  # a new run (compare)
+                self._task = self._bar.add_task("", total=metrics["iterations"], status=status)
+            self._bar.update(self._task, completed=iteration, total=metrics["iterations"], status=status)
+
+    def should_stop(self) -> bool:
+        return self.presses > 0
+
+    def _interrupt(self, signum, frame) -> None:
+        self.presses += 1
+        if self.presses == 1 and self.waits and self.chunks:
+            self.log("Ctrl-C: the run stops when its chunk ends, checkpointed there; Ctrl-C again stops at once")
+            return
+        raise KeyboardInterrupt
 
 
 class _Parser(argparse.ArgumentParser):
@@ -107,32 +182,88 @@ def _trajectories(text):
     return value
 
 
+class _HelpFormatter(argparse.RawDescriptionHelpFormatter):
+    """Help with each option's default appended, where it has one worth showing (not None, False or a help
+    text that already names it)."""
+
+    def _get_help_string(self, action):
+        text = action.help or ""
+        default = action.default
+        if (default is not None and default is not argparse.SUPPRESS and not isinstance(default, bool)
+                and action.option_strings and "default" not in text):
+            text += f" (default: {default})"
+        return text
+
+
+TASKS_HELP = "the task: one of {tasks}"
+METHODS_HELP = "one of {methods}"
+
+
+def cache_dir() -> Path:
+    """Where the CLI keeps JAX's persistent compilation cache: $XDG_CACHE_HOME/simile-jax/jax (~/.cache by default)."""
+    return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "simile-jax" / "jax"
+
+
+def _use_compilation_cache(enabled: bool) -> None:
+    """JAX's persistent compilation cache on in `cache_dir()` (a cache directory set already, by
+    JAX_COMPILATION_CACHE_DIR or jax.config, is kept), or off."""
+    import jax
+
+    if not enabled:
+        jax.config.update("jax_enable_compilation_cache", False)
+    elif not jax.config.jax_compilation_cache_dir:
+        jax.config.update("jax_compilation_cache_dir", str(cache_dir()))
+
+
+def _names() -> tuple[str, str]:
+    from simile_jax import methods
+
+    return ", ".join(methods.TASK_DEFAULTS), ", ".join(methods.METHOD_NAMES)
+
+
 def _build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="simile-jax", description=__doc__.split("\n\n")[0])
-    sub = parser.add_subparsers(dest="command", required=True)
+    import simile_jax
 
-    p = sub.add_parser("compare", help="the main job: BC, IRL, IRL+SIMILE, GAIL, GAIL+SIMILE beside Table 1")
-    p.add_argument("--env", default="cartpole")
-    p.add_argument("--seeds", type=_positive_int, default=3)
+    tasks, method_names = _names()
+    parser = _Parser(prog="simile-jax", description=__doc__.split("\n\n")[0], formatter_class=_HelpFormatter,
+                     epilog=f"tasks: {tasks}\nmethods: {method_names}\n`simile-jax COMMAND --help` for a command's "
+                            f"options.")
+    parser.add_argument("--version", action="version", version=f"simile-jax {simile_jax.__version__}")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    def command(name, help):
+        p = sub.add_parser(name, help=help, description=help, formatter_class=_HelpFormatter)
+        if name != "report":
+            p.add_argument("--no-compilation-cache", dest="compilation_cache", action="store_false",
+                           help=f"do not use JAX's persistent compilation cache (default: on, in {cache_dir()} "
+                                f"unless JAX_COMPILATION_CACHE_DIR names another; a second run of the same program "
+                                f"skips most of its compile)")
+        return p
+
+    p = command("compare", "the main job: BC, IRL, IRL+SIMILE, GAIL, GAIL+SIMILE beside Table 1")
+    p.add_argument("--env", default="cartpole", help=TASKS_HELP.format(tasks=tasks))
+    p.add_argument("--seeds", type=_positive_int, default=3, help="seeds per method, vmapped in one program")
     p.add_argument("--iterations", type=_positive_int, default=None, help="imitation iterations (task default)")
-    p.add_argument("--methods", nargs="+", default=None, help="subset of bc irl irl+simile gail gail+simile")
-    p.add_argument("--demos", default=None, help="demonstrations (default: the shipped ones)")
-    p.add_argument("--out", default=None, help="write each method's results under this folder")
-    p.add_argument("--overwrite", action="store_true")
+    p.add_argument("--methods", nargs="+", default=None,
+                   help="a subset of the methods (default: bc irl irl+simile gail gail+simile)")
+    p.add_argument("--demos", default=None, help="demonstrations file (.npz; default: the shipped ones of --env)")
+    p.add_argument("--out", default=None, help="write each method's results under this folder (default: none)")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace what --out holds (kept until the new results are written)")
 
-    p = sub.add_parser("expert", help="train an expert by TRPO on the true reward")
-    p.add_argument("--env", required=True)
-    p.add_argument("--out", required=True)
-    p.add_argument("--iterations", type=_positive_int, default=None)
-    p.add_argument("--num-envs", type=_positive_int, default=None)
+    p = command("expert", "train an expert by TRPO on the true reward")
+    p.add_argument("--env", required=True, help=TASKS_HELP.format(tasks=tasks))
+    p.add_argument("--out", required=True, help="folder for the expert (policy.json, evaluation.json, checkpoints/)")
+    p.add_argument("--iterations", type=_positive_int, default=None, help="TRPO iterations (task default)")
+    p.add_argument("--num-envs", type=_positive_int, default=None, help="parallel envs (task default)")
     p.add_argument("--rollout-length", type=_positive_int, default=None, help="env steps per iteration (task default)")
     p.add_argument("--episode-length", type=_positive_int, default=None,
-                   help="time limit while training (evaluation always uses the task's own)")
+                   help="time limit while training (default: the task's; evaluation always uses the task's own)")
     p.add_argument("--max-seconds", type=_positive_float, default=None,
                    help="stop training after the evaluation block that passes this many seconds; the expert is "
                         "saved as it is then (checkpointed: --resume continues toward --iterations)")
-    p.add_argument("--policy", choices=["mlp", "lstm"], default="mlp")
-    p.add_argument("--seed", type=_non_negative_int, default=0)
+    p.add_argument("--policy", choices=["mlp", "lstm"], default="mlp", help="the policy network")
+    p.add_argument("--seed", type=_non_negative_int, default=0, help="PRNG seed")
     p.add_argument("--eval-episodes", type=_positive_int, default=100, help="episodes of the final evaluation")
     p.add_argument("--eval-every", type=_positive_int, default=None,
                    help="iterations between evaluations while training (default: min(10, iterations))")
@@ -140,62 +271,71 @@ def _build_parser() -> argparse.ArgumentParser:
     _checkpoint_options(p)
     _devices_option(p)
 
-    p = sub.add_parser("eval", help="true return of a saved policy")
-    p.add_argument("--policy", required=True)
-    p.add_argument("--env", required=True, help="a task name, or gymnasium:ENV_ID for gymnasium's own env")
-    p.add_argument("--episodes", type=_positive_int, default=50)
-    p.add_argument("--max-steps", type=_positive_int, default=None, help="episode limit in gymnasium")
+    p = command("eval", "true return of a saved policy")
+    p.add_argument("--policy", required=True, help="a policy folder (policy.json), e.g. OUT/policies/seed_0")
+    p.add_argument("--env", required=True,
+                   help=f"a task ({tasks}), or gymnasium:ENV_ID for gymnasium's own env (its MuJoCo tasks need "
+                        f"`pip install 'simile-jax[gymnasium-mujoco]'`)")
+    p.add_argument("--episodes", type=_positive_int, default=50, help="episodes to average over")
+    p.add_argument("--max-steps", type=_positive_int, default=None,
+                   help="episode limit (default: the task's, or gymnasium's for gymnasium:ENV_ID)")
     p.add_argument("--gym-kwargs", type=_json_object, default=None, metavar="JSON",
                    help="keyword arguments of gymnasium.make, as a JSON object, e.g. "
                         "'{\"include_cfrc_ext_in_observation\": false}' for Ant-v5")
-    p.add_argument("--seed", type=_non_negative_int, default=0)
+    p.add_argument("--seed", type=_non_negative_int, default=0, help="PRNG seed (and gymnasium's reset seeds)")
     p.add_argument("--deterministic", action="store_true", help="take the mode, not a sample")
 
-    p = sub.add_parser("demos", help="sample expert demonstrations")
-    p.add_argument("--env", required=True)
-    p.add_argument("--expert", required=True)
+    p = command("demos", "sample expert demonstrations")
+    p.add_argument("--env", required=True, help=TASKS_HELP.format(tasks=tasks))
+    p.add_argument("--expert", required=True, help="the expert's policy folder (policy.json)")
     p.add_argument("--trajectories", type=_trajectories, required=True,
                    help="K >= 2 (training splits them 70/30 by trajectory)")
-    p.add_argument("--out", required=True)
-    p.add_argument("--seed", type=_non_negative_int, default=0)
-    p.add_argument("--overwrite", action="store_true")
+    p.add_argument("--out", required=True, help="the demonstrations file to write (.npz, docs/demos-format.md)")
+    p.add_argument("--seed", type=_non_negative_int, default=0, help="PRNG seed")
+    p.add_argument("--overwrite", action="store_true", help="replace --out if it exists")
 
-    p = sub.add_parser("train", help="imitate demonstrations with GAIL, IRL or BC")
-    p.add_argument("--env", required=True)
-    p.add_argument("--method", required=True, help="gail, irl or bc; or an ablation such as gail+lstm-policy")
+    p = command("train", "imitate demonstrations with GAIL, IRL or BC")
+    p.add_argument("--env", required=True, help=TASKS_HELP.format(tasks=tasks))
+    p.add_argument("--method", required=True, help="gail, irl or bc, or a variant: " + method_names)
     simile = p.add_mutually_exclusive_group()
-    simile.add_argument("--simile", dest="simile", action="store_true", default=None)
-    simile.add_argument("--no-simile", dest="simile", action="store_false", default=None)
-    p.add_argument("--seeds", type=_positive_int, default=1)
-    p.add_argument("--seed", type=_non_negative_int, default=0)
-    p.add_argument("--demos", required=True)
-    p.add_argument("--out", required=True)
-    p.add_argument("--iterations", type=_positive_int, default=None)
-    p.add_argument("--num-envs", type=_positive_int, default=None)
-    p.add_argument("--rollout-length", type=_positive_int, default=None, help="steps per env per iteration")
+    simile.add_argument("--simile", dest="simile", action="store_true", default=None,
+                        help="SIMILE's variant of --method (LSTM policy and classifier, AdaBoost fusion)")
+    simile.add_argument("--no-simile", dest="simile", action="store_false", default=None,
+                        help="the plain method (the default)")
+    p.add_argument("--seeds", type=_positive_int, default=1, help="seeds, vmapped in one program")
+    p.add_argument("--seed", type=_non_negative_int, default=0, help="PRNG seed of the first seed")
+    p.add_argument("--demos", required=True, help="demonstrations file (.npz, docs/demos-format.md)")
+    p.add_argument("--out", required=True, help="folder for the run's results, logs and checkpoints")
+    p.add_argument("--iterations", type=_positive_int, default=None, help="imitation iterations (task default)")
+    p.add_argument("--num-envs", type=_positive_int, default=None, help="parallel envs per seed (task default)")
+    p.add_argument("--rollout-length", type=_positive_int, default=None,
+                   help="steps per env per iteration (task default)")
     p.add_argument("--classifier-window", type=_positive_int, default=None,
                    help="steps per window of the discriminator / reward net, a divisor of the rollout length "
                         "(default: the whole rollout)")
     p.add_argument("--fusion-reward", choices=("alpha", "uniform"), default=None,
                    help="with AdaBoost fusion, the policy's per-step rewards: weighted by alpha_t / mean alpha "
                         "(alpha, the default) or unweighted (uniform)")
-    p.add_argument("--hidden-size", type=_positive_int, default=None, help="units per hidden layer")
-    p.add_argument("--eval-every", type=_positive_int, default=None, help="iterations between evaluations")
-    p.add_argument("--eval-episodes", type=_positive_int, default=None, help="episodes per evaluation")
+    p.add_argument("--hidden-size", type=_positive_int, default=None, help="units per hidden layer (default: 100)")
+    p.add_argument("--eval-every", type=_positive_int, default=None,
+                   help="iterations between evaluations (default: 10)")
+    p.add_argument("--eval-episodes", type=_positive_int, default=None, help="episodes per evaluation (default: 16)")
     p.add_argument("--fisher-fraction", type=_fraction, default=None,
-                   help="share of the envs in TRPO's Fisher-vector products (1: all; the GAIL paper's code: 0.1)")
+                   help="share of the envs in TRPO's Fisher-vector products (default 1: all; the GAIL paper's "
+                        "code: 0.1)")
     p.add_argument("--max-seconds", type=_positive_float, default=None,
                    help=f"stop after the evaluation block that passes this many seconds, checkpointed, and exit with "
                         f"status {EXIT_UNFINISHED}; --resume goes on (gail and irl)")
-    p.add_argument("--overwrite", action="store_true")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace the run --out holds, as a whole (kept until the new run's first chunk is written)")
     _checkpoint_options(p)
     _devices_option(p)
 
-    p = sub.add_parser("reproduce", help="run the grid of Table 1 (tasks x methods x seeds) into one results folder")
+    p = command("reproduce", "run the grid of Table 1 (tasks x methods x seeds) into one results folder")
     p.add_argument("--out", default="results", help="results folder; run again to resume where it stopped")
-    p.add_argument("--tasks", nargs="+", default=None, help="subset of the grid's tasks")
-    p.add_argument("--methods", nargs="+", default=None, help="subset of the grid's methods")
-    p.add_argument("--seeds", type=_positive_int, default=None, help="seeds per run (the grid's by default)")
+    p.add_argument("--tasks", nargs="+", default=None, help="a subset of the grid's tasks (default: all)")
+    p.add_argument("--methods", nargs="+", default=None, help="a subset of the grid's methods (default: all)")
+    p.add_argument("--seeds", type=_positive_int, default=None, help="seeds per run (default: the grid's)")
     section = p.add_mutually_exclusive_group()
     section.add_argument("--quick", dest="section", action="store_const", const="quick",
                          help="classic control only, small: minutes on a CPU")
@@ -203,17 +343,17 @@ def _build_parser() -> argparse.ArgumentParser:
                          help="SIMILE's parts one at a time")
     section.add_argument("--hidden", dest="section", action="store_const", const="hidden",
                          help="partially observed tasks and shifted dynamics (docs/tasks.md)")
-    section.add_argument("--section", dest="section", help="any [section] of the grid file")
+    section.add_argument("--section", dest="section", help="any [section] of the grid file (default: full)")
     p.set_defaults(section="full")
     p.add_argument("--grid", default=None, help="grid file (default experiments/table1.toml)")
     p.add_argument("--demos-dir", default=None, help="folder of TASK.npz demonstrations (default: the shipped ones)")
-    p.add_argument("--seed", type=_non_negative_int, default=0)
+    p.add_argument("--seed", type=_non_negative_int, default=0, help="PRNG seed")
     p.add_argument("--max-seconds", type=_positive_float, default=None,
                    help="stop when this many seconds have passed (a run stops after its current evaluation block, "
                         f"checkpointed) and exit with status {EXIT_UNFINISHED}; the same command goes on from there")
     _checkpoint_envs_option(p)
 
-    p = sub.add_parser("report", help="markdown report with figures of a `reproduce` results folder")
+    p = command("report", "markdown report with figures of a `reproduce` results folder")
     p.add_argument("results", help="results folder of `simile-jax reproduce`")
     p.add_argument("--out", default=None, help="markdown file (default RESULTS/REPORT.md)")
     return parser
@@ -344,13 +484,21 @@ def cmd_expert(args) -> None:
                                num_iterations=iterations, eval_every=eval_every, max_kl=args.max_kl)
     mesh = _check_devices(args, config.num_envs)
     directory = _checkpoint_dir(args, out, "an expert")
-    print(f"expert: TRPO on the true reward of {args.env}, {iterations} iterations of "
-          f"{config.num_envs} x {config.rollout_length} steps")
+    runner.writable_folder(out)
+    session = args.session
+    session.waits = directory is not None
+    session.log(f"expert: TRPO on the true reward of {args.env}, {iterations} iterations of "
+                f"{config.num_envs} x {config.rollout_length} steps")
     t0 = time.time()
     state, metrics = runner.run_training(config, train_env, None, seeds=1, seed=args.seed, checkpoint_dir=directory,
                                          checkpoint_every=args.checkpoint_every or 1, resume=args.resume,
                                          devices=mesh, max_seconds=args.max_seconds,
-                                         checkpoint_envs=args.checkpoint_envs)
+                                         checkpoint_envs=args.checkpoint_envs, log=session.log,
+                                         progress_fn=session.progress, should_stop=session.should_stop)
+    if session.should_stop():
+        done = int(np.asarray(metrics["eval"]["eval/iteration"])[0, -1])
+        if done < iterations:
+            raise Interrupted(f"stopped at iteration {done}/{iterations}")
     state = jax.tree.map(lambda x: x[0], state)
     iterations_done = np.shape(metrics["eval"]["eval/return_mean"])[1] * eval_every
     policy = networks.make_policy(args.policy, eval_env.observation_size, eval_env.action_size, eval_env.discrete,
@@ -469,13 +617,14 @@ def cmd_eval(args) -> None:
 def cmd_demos(args) -> None:
     import jax
 
-    from simile_jax import data, envs, expert, policy_io
+    from simile_jax import data, envs, expert, policy_io, runner
 
     out = Path(args.out)
     if out.is_dir():
         raise UsageError(f"--out {out} is a folder; name a file (such as {out / (args.env + '.npz')})")
     if out.exists() and not args.overwrite:
         raise UsageError(f"{out} exists; pass --overwrite to replace it or choose another --out")
+    runner.writable_folder(out.parent)  # before the sampling, which takes seconds to minutes
     env = envs.make(args.env)
     full = envs.full_env(env)  # a partially observed task's expert acts on the full state
     policy, params, stats, meta = policy_io.load_policy(args.expert, task=full.name)
@@ -502,12 +651,14 @@ def cmd_train(args) -> None:
     if method not in methods.METHOD_NAMES:
         raise UsageError(f"unknown method {method!r}; expected one of {', '.join(methods.METHOD_NAMES)}")
     out = Path(args.out)
+    session = args.session
     if method.startswith("bc"):
         _refuse_unused(args, _IMITATION_ONLY, "with bc (one program of BCConfig's optimiser steps, no checkpoints, "
                                               "one device)")
-        summary = runner.train_bc(args.env, env, demos, args.seeds, runner.prepare_output(out, args.overwrite),
-                                  simile=method == "bc+simile", seed=args.seed, hidden_size=args.hidden_size,
-                                  eval_episodes=args.eval_episodes)
+        with _output_folder(args, out):
+            summary = runner.train_bc(args.env, env, demos, args.seeds, out, simile=method == "bc+simile",
+                                      seed=args.seed, hidden_size=args.hidden_size, eval_episodes=args.eval_episodes,
+                                      log=session.log)
     else:
         if args.fusion_reward is not None and method not in _adaboost_methods():
             raise UsageError(f"--fusion-reward weighs AdaBoost's per-step rewards; {method} has no AdaBoost fusion "
@@ -528,17 +679,47 @@ def cmd_train(args) -> None:
         if args.max_seconds is not None and directory is None:
             raise UsageError("--max-seconds with --checkpoint-every 0 would lose the run where it stops; "
                              "keep checkpoints")
-        if not args.resume:
-            runner.prepare_output(out, args.overwrite)
-        summary = runner.train_imitation(args.env, method, env, demos, args.seeds, out, seed=args.seed,
-                                         checkpoint_dir=directory, checkpoint_every=args.checkpoint_every or 1,
-                                         resume=args.resume, devices=mesh, max_seconds=args.max_seconds,
-                                         checkpoint_envs=args.checkpoint_envs, **overrides)
+        session.waits = directory is not None
+        with _output_folder(args, out) if not args.resume else _writable(out):
+            summary = runner.train_imitation(args.env, method, env, demos, args.seeds, out, seed=args.seed,
+                                             checkpoint_dir=directory, checkpoint_every=args.checkpoint_every or 1,
+                                             resume=args.resume, devices=mesh, max_seconds=args.max_seconds,
+                                             checkpoint_envs=args.checkpoint_envs, log=session.log,
+                                             progress_fn=session.progress, should_stop=session.should_stop,
+                                             **overrides)
+        if not summary.get("finished", True) and session.should_stop():
+            raise Interrupted(f"stopped at iteration {summary['iterations_done']}/{summary['iterations_planned']}")
         if not summary.get("finished", True):
             raise runner.OutOfTime(f"--max-seconds {args.max_seconds:g} passed at iteration "
                                    f"{summary['iterations_done']}/{summary['iterations_planned']} (checkpointed in "
                                    f"{directory}); the same command with --resume goes on")
     print(json.dumps({k: summary[k] for k in ("task", "method", "seeds", "final_return")}))
+
+
+def _output_folder(args, out: Path):
+    """`runner.OutputFolder` of a new run in `out` (--overwrite replaces the old one as a whole), committed after
+    the run's first chunk; kept on `args` for the Ctrl-C message."""
+    from simile_jax import runner
+
+    folder = runner.OutputFolder(out, getattr(args, "overwrite", False))
+    args.output_folder = folder
+    args.session.on_first_chunk.append(folder.commit)
+    return folder
+
+
+class _writable:
+    """A context that checks, on entry, that files can be written in `folder` (`runner.writable_folder`)."""
+
+    def __init__(self, folder):
+        self.folder = folder
+
+    def __enter__(self):
+        from simile_jax import runner
+
+        return runner.writable_folder(self.folder)
+
+    def __exit__(self, *exc):
+        return None
 
 
 def cmd_compare(args) -> None:
@@ -554,19 +735,22 @@ def cmd_compare(args) -> None:
     for m in chosen:
         if not m.startswith("bc"):
             _checked_config(args.env, m, env, demos, {"num_iterations": args.iterations})
-    root = runner.prepare_output(Path(args.out), args.overwrite) if args.out else None
-    print(f"compare on {args.env}: {', '.join(chosen)}; {args.seeds} seeds each, vmapped in one program")
-    results = {}
-    for m in chosen:
-        out = (root / m) if root else None
-        if out:
-            out.mkdir(exist_ok=True)
-        print(f"{m}:")
-        if m.startswith("bc"):
-            results[m] = runner.train_bc(args.env, env, demos, args.seeds, out, simile=m == "bc+simile")
-        else:
-            results[m] = runner.train_imitation(args.env, m, env, demos, args.seeds, out,
-                                                num_iterations=args.iterations)
+    root = Path(args.out) if args.out else None
+    log = args.session.log
+    with runner.OutputFolder(root, args.overwrite) if root else contextlib.nullcontext():
+        log(f"compare on {args.env}: {', '.join(chosen)}; {args.seeds} seeds each, vmapped in one program")
+        results = {}
+        for m in chosen:
+            out = (root / m) if root else None
+            if out:
+                out.mkdir(exist_ok=True)
+            log(f"{m}:")
+            if m.startswith("bc"):
+                results[m] = runner.train_bc(args.env, env, demos, args.seeds, out, simile=m == "bc+simile", log=log)
+            else:
+                results[m] = runner.train_imitation(args.env, m, env, demos, args.seeds, out, log=log,
+                                                    progress_fn=args.session.progress,
+                                                    num_iterations=args.iterations)
     print()
     print(report.table1_row(args.env, results))
 
@@ -576,20 +760,54 @@ def cmd_reproduce(args) -> None:
 
     grid = reproduce.load_grid(Path(args.grid) if args.grid else reproduce.DEFAULT_GRID, args.section)
     grid = reproduce.select(grid, args.tasks, args.methods, args.seeds)
-    print(f"reproduce [{args.section}] into {args.out}: {', '.join(grid.tasks)} x {', '.join(grid.methods)}")
+    from simile_jax import runner
+
+    runner.writable_folder(args.out)
+    args.session.log(f"reproduce [{args.section}] into {args.out}: {', '.join(grid.tasks)} x "
+                     f"{', '.join(grid.methods)}")
     runs = reproduce.reproduce(grid, Path(args.out), Path(args.demos_dir) if args.demos_dir else None, args.seed,
-                               max_seconds=args.max_seconds, checkpoint_envs=args.checkpoint_envs)
+                               max_seconds=args.max_seconds, checkpoint_envs=args.checkpoint_envs,
+                               log=args.session.log)
     print(f"{len(runs)} runs finished in {args.out} (index.json, results.csv); "
           f"`simile-jax report {args.out}` writes the report")
 
 
 def cmd_report(args) -> None:
-    from simile_jax import report
+    from simile_jax import report, runner
 
+    target = Path(args.out) if args.out else Path(args.results) / "REPORT.md"
+    if not target.is_dir() and Path(args.results).is_dir():
+        runner.writable_folder(target.parent)
     print(f"wrote {report.write_report(Path(args.results), Path(args.out) if args.out else None)}")
 
 
+def _after_interrupt(args, argv: list[str]) -> str:
+    """What Ctrl-C left, for its message: the checkpoint kept and the exact command that goes on from it."""
+    from simile_jax import checkpoint
+
+    folder = getattr(args, "output_folder", None)
+    if folder is not None and folder.restored:
+        return f"the earlier run in {folder.path} is back in place; nothing of the new one was kept"
+    if args.command in ("train", "expert"):
+        if args.command == "train" and args.method.startswith("bc"):
+            return "bc runs in one program and keeps nothing; run the command again"
+        directory = Path(args.out) / "checkpoints"
+        steps = checkpoint.steps_in(directory) if args.checkpoint_every else []
+        if not steps:
+            return "no checkpoint was saved; run the command again to start over"
+        command = ["simile-jax", *(a for a in argv if a != "--overwrite")]
+        if "--resume" not in command:
+            command.append("--resume")
+        return (f"the last checkpoint is iteration {max(steps)} ({directory / str(max(steps))}); to go on from "
+                f"there: {shlex.join(command)}")
+    if args.command == "reproduce":
+        return (f"finished runs are kept and an unfinished one goes on from its last checkpoint with the same "
+                f"command: {shlex.join(['simile-jax', *argv])}")
+    return "nothing to resume"
+
+
 def main(argv=None) -> int:
+    argv = sys.argv[1:] if argv is None else [str(a) for a in argv]
     parser = _build_parser()
     try:
         args = parser.parse_args(argv)
@@ -600,8 +818,11 @@ def main(argv=None) -> int:
                 "train": cmd_train, "reproduce": cmd_reproduce, "report": cmd_report}
     from simile_jax import checkpoint, data, policy_io, runner
 
+    _use_compilation_cache(getattr(args, "compilation_cache", True))
     try:
-        handlers[args.command](args)
+        with _Session(bar=sys.stdout.isatty() and args.command in ("train", "expert", "compare", "reproduce")) \
+                as args.session:
+            handlers[args.command](args)
     except (UsageError, FileExistsError, FileNotFoundError, data.DemoFormatError, policy_io.PolicyFileError,
             checkpoint.CheckpointError, ValueError) as err:
         print(f"simile-jax {args.command}: error: {err}", file=sys.stderr)
@@ -612,8 +833,24 @@ def main(argv=None) -> int:
     except runner.OutOfTime as stop:
         print(f"simile-jax {args.command}: stopped: {stop}")
         return EXIT_UNFINISHED
+    except (KeyboardInterrupt, Interrupted) as stop:
+        where = f" ({stop})" if isinstance(stop, Interrupted) else ""
+        print(f"\nsimile-jax {args.command}: interrupted{where}; {_after_interrupt(args, argv)}", file=sys.stderr)
+        return EXIT_INTERRUPTED
     return 0
 
 
+def entry() -> None:
+    """The `simile-jax` script: `main`, then exit with its status. After Ctrl-C the process ends with
+    `os._exit`: a compile that Ctrl-C cut short goes on in XLA's threads, and the interpreter's usual
+    shutdown then waited for it and crashed (SIGSEGV) on jax 0.10.2."""
+    status = main()
+    if status == EXIT_INTERRUPTED:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(status)
+    sys.exit(status)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    entry()

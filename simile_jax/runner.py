@@ -12,6 +12,7 @@ import hashlib
 import json
 import platform
 import shutil
+import tempfile
 import time
 from pathlib import Path
 
@@ -50,26 +51,116 @@ def device_name() -> str:
 
 def environment_info() -> dict:
     """Device, versions, source commit and host: written into every result file."""
-    import brax
+    from importlib.metadata import version
+
     import flax
     import optax
 
     return {"device": device_name(), "num_devices": jax.device_count(),
-            "jax": jax.__version__, "flax": flax.__version__, "optax": optax.__version__, "brax": brax.__version__,
+            "jax": jax.__version__, "flax": flax.__version__, "optax": optax.__version__, "brax": version("brax"),
             "simile_jax": simile_jax.__version__, "commit": SOURCE_COMMIT, "python": platform.python_version(),
             "date": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
 
 
+class OutputError(ValueError):
+    """An output folder that cannot be made or written to."""
+
+
+def writable_folder(folder) -> Path:
+    """`folder`, made with its parents if missing, after checking that a file can be written in it; before any
+    work, so that a run does not compute for minutes and then fail to save. FileExistsError if `folder` or a
+    parent is a file, OutputError (the system's reason) if it cannot be made or written to."""
+    folder = Path(folder)
+    if folder.exists() and not folder.is_dir():
+        raise FileExistsError(f"output folder {folder} is a file, not a folder; choose another folder")
+    for parent in folder.parents:
+        if parent.exists():
+            if not parent.is_dir():
+                raise FileExistsError(f"output folder {folder} cannot be made: {parent} is a file, not a folder; "
+                                      f"choose another folder")
+            break
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=folder):
+            pass
+    except OSError as err:
+        raise OutputError(f"cannot write in {folder} ({err.strerror}); choose a folder you can write to") from None
+    return folder
+
+
 def prepare_output(out: Path, overwrite: bool) -> Path:
-    """Creates `out`; refuses a folder that already holds results unless `overwrite` (never deletes)."""
+    """Creates `out` (`writable_folder`); refuses a folder that already holds results unless `overwrite`, which
+    writes into it (never deletes: `OutputFolder` is what replaces a run)."""
     out = Path(out)
-    if out.exists() and not out.is_dir():
-        raise FileExistsError(f"output folder {out} is a file, not a folder; choose another folder")
-    if out.exists() and any(out.iterdir()) and not overwrite:
+    if out.is_dir() and any(out.iterdir()) and not overwrite:
         raise FileExistsError(f"output folder {out} already holds files; pass --overwrite to write into it "
                               f"(nothing is deleted) or choose another folder")
-    out.mkdir(parents=True, exist_ok=True)
-    return out
+    return writable_folder(out)
+
+
+class OutputFolder:
+    """The folder of a new run, as a context: `with OutputFolder(out, overwrite) as folder: ...`.
+
+    On entry `out` is checked and made (`writable_folder`). A folder that holds files is refused
+    (FileExistsError) unless `overwrite`, which replaces the earlier run as a whole: it is moved aside
+    to the sibling `.NAME.replaced` and `out` starts empty. `commit()` (the CLI calls it once the
+    new run's first chunk is written) deletes the earlier run; leaving the block without an exception
+    commits too. An exception (or Ctrl-C) before the commit removes what the new run wrote and moves
+    the earlier run back (`restored` is then True), so a new run that fails to start loses nothing.
+    A process killed before its commit leaves `.NAME.replaced` beside `out`: the next `overwrite`
+    refuses until it is moved back or deleted.
+    """
+
+    def __init__(self, out, overwrite: bool):
+        self.path = Path(out)
+        self.overwrite = overwrite
+        self.aside = self.path.with_name(f".{self.path.name}.replaced")
+        self.committed = True
+        self.restored = False
+
+    def __enter__(self) -> OutputFolder:
+        out, aside = self.path, self.aside
+        if out.exists() and not out.is_dir():
+            raise FileExistsError(f"output folder {out} is a file, not a folder; choose another folder")
+        holds_files = out.is_dir() and any(out.iterdir())
+        if holds_files and not self.overwrite:
+            raise FileExistsError(f"output folder {out} already holds files; pass --overwrite to replace that run "
+                                  f"(it is kept until the new one has written its first chunk) or choose another "
+                                  f"folder")
+        if holds_files:
+            if aside.exists():
+                raise FileExistsError(f"{aside} holds a run that an earlier --overwrite of {out} moved aside and did "
+                                      f"not finish replacing; move it back to {out} or delete it, then run again")
+            try:
+                out.rename(aside)
+            except OSError as err:
+                raise OutputError(f"--overwrite cannot move the earlier run in {out} aside to {aside} "
+                                  f"({err.strerror}); delete it yourself or choose another folder") from None
+            self.committed = False
+        try:
+            writable_folder(out)
+        except BaseException:
+            self._restore()
+            raise
+        return self
+
+    def commit(self) -> None:
+        """Deletes the earlier run (once; nothing to do if there was none)."""
+        if not self.committed:
+            shutil.rmtree(self.aside)
+            self.committed = True
+
+    def _restore(self) -> None:
+        if not self.committed:
+            shutil.rmtree(self.path, ignore_errors=True)
+            self.aside.rename(self.path)
+            self.committed, self.restored = True, True
+
+    def __exit__(self, kind, value, traceback) -> None:
+        if kind is None:
+            self.commit()
+        else:
+            self._restore()
 
 
 def _stats(x) -> dict:
@@ -146,7 +237,7 @@ def _check_finite(metrics: dict, first_iteration: int, checkpoint_dir, last_save
 def run_training(config: train.TrainConfig, env, demos, seeds: int, seed: int = 0, log=print,
                  chunk_evals: int = 1, checkpoint_dir=None, checkpoint_every: int = 1, max_to_keep: int = 2,
                  resume: bool = False, devices=None, max_seconds: float | None = None, checkpoint_envs: bool = True,
-                 held_out_demos=None):
+                 held_out_demos=None, progress_fn=None, should_stop=None, log_dir=None):
     """Trains `seeds` seeds vmapped in one program; returns `(state, metrics)`, leading axis [S]: the
     metrics as numpy, the state as jax arrays on the devices (laid out as described below).
 
@@ -174,6 +265,23 @@ def run_training(config: train.TrainConfig, env, demos, seeds: int, seed: int = 
 
     `held_out_demos`: demonstrations the classifier does not train on, scored every iteration
     (`train.make_trainer`); `train_imitation` passes the test part of `data.train_test_split`.
+
+    Progress: `log` gets a line when compiling starts and one with its duration, then one per chunk
+    (iteration, evaluation return with its spreads over seeds and over episodes, env steps/s, time
+    left). `progress_fn(iteration, metrics)`, if given, is called on the host after every chunk, as
+    brax's `train` calls its own: `iteration` is the number of iterations done, `metrics` a dict of
+    the chunk's `"train"` `{name: [S, I_chunk]}` and `"eval"` `{name: [S, E_chunk]}` numpy arrays and
+    the numbers `"iterations"` (planned), `"eval/return_mean"` (the latest evaluation, mean over
+    seeds), `"eval/return_std_over_seeds"`, `"eval/return_std_over_episodes"` (mean over seeds),
+    `"env_steps"` (training env steps of all seeds so far, evaluations not counted),
+    `"env_steps_per_second"` (this chunk's), `"chunk_seconds"`, `"seconds_left"` (this call's wall
+    seconds per chunk so far, saves included, times the chunks left) and `"compile_seconds"`.
+    `should_stop()`, if given, is asked after every chunk: True stops the run there, checkpointed, as
+    `max_seconds` does (the CLI's first Ctrl-C).
+
+    `log_dir`: a folder where `MetricsLog` keeps `metrics.csv`, `eval_curve.csv` and `tensorboard/`
+    up to date after every chunk: a killed run keeps them up to its last chunk, and a resumed run
+    writes them again from its checkpoint's metrics and goes on appending (no iteration twice).
 
     `devices` (`train.make_mesh`: None for all visible, an int N for the first N, a list of devices
     or a `Mesh`): the env batch of every seed is sharded over them, one program for one device or
@@ -217,7 +325,16 @@ def run_training(config: train.TrainConfig, env, demos, seeds: int, seed: int = 
         ckpt = checkpoint.Checkpoints(checkpoint_dir, max_to_keep)
     elif resume:
         raise ValueError("resume=True needs a checkpoint_dir")
+    compile_start = time.time()
+    log(f"  compiling the training program ({seeds} seed{'s' if seeds > 1 else ''} x {config.num_envs} envs, "
+        f"{chunk_iterations} iteration{'s' if chunk_iterations > 1 else ''} a chunk)")
+    init = init.lower(keys).compile()
     state = init(keys)
+    run_chunk = run.lower(state, expert).compile()
+    compile_seconds = time.time() - compile_start
+    log(f"  compiled in {compile_seconds:.1f} s")
+    live = MetricsLog(log_dir) if log_dir is not None else None
+    steps_per_iteration = seeds * config.num_envs * config.rollout_length
     done, chunks, last_saved, seconds, calls = 0, [], None, [], []
     try:
         if resume:
@@ -244,19 +361,26 @@ def run_training(config: train.TrainConfig, env, demos, seeds: int, seed: int = 
         if resume:
             log(f"  resuming from iteration {done}/{config.num_iterations} ({checkpoint_dir / str(done)})")
         start = time.time()
-        for c in range(done // chunk_iterations, config.num_iterations // chunk_iterations):
+        total_chunks = config.num_iterations // chunk_iterations
+        for c in range(done // chunk_iterations, total_chunks):
             t0 = time.time()
-            state, metrics = run(state, expert)
+            state, metrics = run_chunk(state, expert)
             metrics = jax.device_get(metrics)
             chunks.append(metrics)
             done = (c + 1) * chunk_iterations
-            ev = np.asarray(metrics["eval"]["eval/return_mean"])[:, -1]
             seconds.append(time.time() - t0)
-            log(f"  iter {done:4d}/{config.num_iterations}  eval return {np.mean(ev):8.2f} +- {np.std(ev):6.2f} "
-                f"over {seeds} seeds  ({seconds[-1]:5.1f} s, total {time.time() - start:6.1f} s)")
+            progress = _progress(metrics, config, done, seconds, total_chunks - c - 1,
+                                 steps_per_iteration * chunk_iterations, compile_seconds,
+                                 (time.time() - start) / len(seconds))
+            log(_progress_line(progress, done, seeds, config.eval_episodes, time.time() - start))
             _check_finite(metrics, done - chunk_iterations + 1, checkpoint_dir, last_saved)
+            if live is not None:
+                live.update(chunks)
+            if progress_fn is not None:
+                progress_fn(done, progress)
             out_of_time = max_seconds is not None and time.time() - start > max_seconds
-            last = done == config.num_iterations or out_of_time
+            stop_asked = should_stop is not None and bool(should_stop())
+            last = done == config.num_iterations or out_of_time or stop_asked
             if ckpt is not None and ((c + 1) % checkpoint_every == 0 or last):
                 if len(chunks) > 1:
                     chunks = [join_chunks(chunks)]
@@ -268,9 +392,14 @@ def run_training(config: train.TrainConfig, env, demos, seeds: int, seed: int = 
             if out_of_time and done < config.num_iterations:
                 log(f"  stopped at iteration {done}/{config.num_iterations}: past the budget of {max_seconds:g} s")
                 break
+            if stop_asked and done < config.num_iterations:
+                log(f"  stopped at iteration {done}/{config.num_iterations}, as asked")
+                break
     finally:
         if ckpt is not None:
             ckpt.close()
+        if live is not None:
+            live.close()
     metrics = join_chunks(chunks)
     metrics["chunk_seconds"] = np.asarray(seconds)  # wall seconds of each chunk run by this call
     if ckpt is None:
@@ -278,6 +407,111 @@ def run_training(config: train.TrainConfig, env, demos, seeds: int, seed: int = 
     # every call that trained the run (`checkpoint.write_calls`): a killed call counts up to its last save
     metrics["calls"] = calls
     return state, metrics
+
+
+def duration(seconds: float) -> str:
+    """`seconds` for a person: '42 s', '3 min 05 s', '2 h 10 min'."""
+    seconds = max(0, round(seconds))
+    if seconds < 60:
+        return f"{seconds} s"
+    if seconds < 3600:
+        return f"{seconds // 60} min {seconds % 60:02d} s"
+    return f"{seconds // 3600} h {seconds // 60 % 60:02d} min"
+
+
+def _progress(metrics, config, done, seconds, chunks_left, steps_per_chunk, compile_seconds,
+              wall_per_chunk) -> dict:
+    """What `run_training` hands `progress_fn` after a chunk (see there); `wall_per_chunk`: this call's wall
+    seconds per chunk so far (its saves and logs included)."""
+    ev = metrics["eval"]
+    means = np.asarray(ev["eval/return_mean"], np.float64)[:, -1]
+    stds = np.asarray(ev["eval/return_std"], np.float64)[:, -1]
+    chunk_iterations = np.shape(metrics["train"]["guard/nonfinite_state"])[1]
+    return {"train": metrics["train"], "eval": ev, "iterations": config.num_iterations,
+            "eval/return_mean": float(means.mean()), "eval/return_std_over_seeds": float(means.std()),
+            "eval/return_std_over_episodes": float(stds.mean()),
+            "env_steps": done * steps_per_chunk // chunk_iterations,
+            "env_steps_per_second": steps_per_chunk / seconds[-1], "chunk_seconds": seconds[-1],
+            "seconds_left": wall_per_chunk * chunks_left, "compile_seconds": compile_seconds}
+
+
+def _progress_line(progress: dict, done: int, seeds: int, episodes: int, elapsed: float) -> str:
+    """One chunk's console line: the latest evaluation with what its spreads are over, speed, time left."""
+    spread = (f"sd {progress['eval/return_std_over_seeds']:.2f} over {seeds} seeds, " if seeds > 1 else "sd ")
+    spread += f"{progress['eval/return_std_over_episodes']:.2f} over {episodes} episodes"
+    return (f"  iter {done:4d}/{progress['iterations']}  eval return {progress['eval/return_mean']:8.2f} "
+            f"({spread})  {progress['env_steps_per_second']:,.0f} env steps/s  ({progress['chunk_seconds']:.1f} s, "
+            f"{duration(elapsed)} so far, {duration(progress['seconds_left'])} left)")
+
+
+class MetricsLog:
+    """`metrics.csv`, `eval_curve.csv` and `tensorboard/seedI/` in `folder`, brought up to date after every chunk.
+
+    `update(chunks)` takes the list of the run's metric chunks so far (`{"train": {name: [S, I]}, "eval":
+    {...}}`, the newest last). Its first call writes them all afresh (a resumed run's earlier iterations
+    come from its checkpoint, so rows a killed call wrote past that checkpoint are dropped, and the
+    TensorBoard events are written again); later calls append the newest chunk. metrics.csv has one row
+    per iteration and seed (iterations in order, seeds within), eval_curve.csv one per evaluation and seed.
+    """
+
+    def __init__(self, folder):
+        self.folder = Path(folder)
+        self.writers = None
+        self.names = None
+
+    def update(self, chunks: list[dict]) -> None:
+        if self.writers is None:
+            self._start(join_chunks(chunks) if len(chunks) > 1 else chunks[0])
+        else:
+            self._append(chunks[-1], mode="a")
+
+    def _start(self, metrics: dict) -> None:
+        from tensorboardX import SummaryWriter
+
+        self.names = sorted(metrics["train"])
+        seeds = np.shape(metrics["train"][self.names[0]])[0]
+        shutil.rmtree(self.folder / "tensorboard", ignore_errors=True)
+        self.writers = [SummaryWriter(str(self.folder / "tensorboard" / f"seed{s}")) for s in range(seeds)]
+        self.iterations = 0
+        self._append(metrics, mode="w")
+
+    def _append(self, metrics: dict, mode: str) -> None:
+        import io
+
+        train_m = {n: np.asarray(metrics["train"][n]) for n in self.names}
+        seeds, iters = train_m[self.names[0]].shape[:2]
+        ev = {k: np.asarray(v) for k, v in metrics["eval"].items()}
+        first = self.iterations + 1
+        rows, curve = io.StringIO(), io.StringIO()
+        writer, curve_writer = csv.writer(rows), csv.writer(curve)
+        if mode == "w":
+            writer.writerow(["seed", "iteration"] + self.names)
+            curve_writer.writerow(["seed", "iteration", "return_mean", "return_std"])
+        for i in range(iters):
+            for s in range(seeds):
+                writer.writerow([s, first + i] + [float(train_m[n][s, i]) for n in self.names])
+        for e in range(ev["eval/iteration"].shape[1]):
+            for s in range(seeds):
+                curve_writer.writerow([s, int(ev["eval/iteration"][s, e]), float(ev["eval/return_mean"][s, e]),
+                                       float(ev["eval/return_std"][s, e])])
+        for name, text in (("metrics.csv", rows), ("eval_curve.csv", curve)):
+            with open(self.folder / name, mode, newline="") as f:
+                f.write(text.getvalue())
+        for s, tb in enumerate(self.writers):
+            for i in range(iters):
+                for n in self.names:
+                    value = float(train_m[n][s, i])
+                    if np.isfinite(value):
+                        tb.add_scalar(n, value, first + i)
+            for e in range(ev["eval/iteration"].shape[1]):
+                tb.add_scalar("eval/return_mean", float(ev["eval/return_mean"][s, e]), int(ev["eval/iteration"][s, e]))
+            tb.flush()
+        self.iterations += iters
+
+    def close(self) -> None:
+        for tb in self.writers or ():
+            tb.close()
+        self.writers = None
 
 
 def join_chunks(chunks: list[dict]) -> dict:
@@ -348,37 +582,20 @@ def write_train_csv(path: Path, train_metrics: dict, run_columns: dict) -> None:
 
 
 def write_metrics(out: Path, metrics: dict) -> None:
-    """Per-iteration metrics as CSV (one row per seed and iteration) and TensorBoard (seed 0..S-1)."""
-    train_m = metrics["train"]
-    names = sorted(train_m)
-    seeds, iters = np.asarray(train_m[names[0]]).shape[:2]
-    write_train_csv(out / "metrics.csv", train_m, {"seed": range(seeds)})
-    ev = metrics["eval"]
-    with open(out / "eval_curve.csv", "w", newline="") as f:
-        writer = csv.writer(f)
-        writer.writerow(["seed", "iteration", "return_mean", "return_std"])
-        for s in range(seeds):
-            for e in range(np.asarray(ev["eval/iteration"]).shape[1]):
-                writer.writerow([s, int(ev["eval/iteration"][s, e]), float(ev["eval/return_mean"][s, e]),
-                                 float(ev["eval/return_std"][s, e])])
+    """Per-iteration metrics of a whole run as `MetricsLog` writes them chunk by chunk: metrics.csv, eval_curve.csv
+    and TensorBoard (seed 0..S-1)."""
+    log = MetricsLog(out)
     try:
-        from tensorboardX import SummaryWriter
-    except ImportError:  # pragma: no cover - tensorboardX is a dependency
-        return
-    for s in range(seeds):
-        writer = SummaryWriter(str(out / "tensorboard" / f"seed{s}"))
-        for i in range(iters):
-            for n in names:
-                value = float(np.asarray(train_m[n])[s, i])
-                if np.isfinite(value):
-                    writer.add_scalar(n, value, i + 1)
-        for e in range(np.asarray(ev["eval/iteration"]).shape[1]):
-            writer.add_scalar("eval/return_mean", float(ev["eval/return_mean"][s, e]), int(ev["eval/iteration"][s, e]))
-        writer.close()
+        log.update([{"train": metrics["train"], "eval": metrics["eval"]}])
+    finally:
+        log.close()
 
 
-def plot_curve(out: Path, metrics: dict, title: str, expert_score: float | None = None) -> None:
-    """Learning curve PNG: evaluation return per seed and its mean."""
+def plot_curve(out: Path, metrics: dict, title: str, expert_score: float | None = None,
+               random_score: float | None = None) -> None:
+    """Learning curve PNG `out/learning_curve.png`: evaluation return per seed (thin) and its mean (thick), with
+    markers at the evaluations, from iteration 0, with the expert's and the random policy's returns as lines
+    (so that one or two evaluations are readable against the range they could fall in)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -388,11 +605,17 @@ def plot_curve(out: Path, metrics: dict, title: str, expert_score: float | None 
     its = np.asarray(ev["eval/iteration"])
     ret = np.asarray(ev["eval/return_mean"])
     fig, ax = plt.subplots(figsize=(6, 4))
-    for s in range(ret.shape[0]):
-        ax.plot(its[s], ret[s], color="C0", alpha=0.3, lw=1)
-    ax.plot(its[0], ret.mean(0), color="C0", lw=2, label="mean over seeds")
+    seeds = ret.shape[0]
+    if seeds > 1:
+        for s in range(seeds):
+            ax.plot(its[s], ret[s], color="C0", alpha=0.3, lw=1, marker=".", label="each seed" if s == 0 else None)
+    ax.plot(its[0], ret.mean(0), color="C0", lw=2, marker="o", ms=4,
+            label=f"mean over {seeds} seeds" if seeds > 1 else "one seed")
     if expert_score is not None:
         ax.axhline(expert_score, color="k", ls="--", lw=1, label="expert")
+    if random_score is not None:
+        ax.axhline(random_score, color="C3", ls=":", lw=1, label="random policy")
+    ax.set_xlim(0, max(1, int(its.max())) * 1.05)
     ax.set_xlabel("iteration")
     ax.set_ylabel("true return")
     ax.set_title(title)
@@ -463,12 +686,15 @@ def evaluate_shifted(task: str, config: train.TrainConfig, state, shifts, episod
 def train_imitation(task: str, method: str, env, demos, seeds: int, out: Path | None, seed: int = 0,
                     log=print, checkpoint_dir=None, checkpoint_every: int = 1, resume: bool = False,
                     devices=None, shifts=(), max_seconds: float | None = None, checkpoint_envs: bool = True,
-                    **overrides) -> dict:
+                    progress_fn=None, should_stop=None, **overrides) -> dict:
     """Runs one method (GAIL or IRL family) on `task` from `demos`; returns the summary dict.
-    `checkpoint_dir`, `checkpoint_every`, `resume`, `devices`, `max_seconds`, `checkpoint_envs`: see
-    `run_training`. `shifts`: override dicts of shifted dynamics on which the final policies are also evaluated
-    (`evaluate_shifted`). A run that `max_seconds` stopped early writes nothing to `out` (its last
-    checkpoint holds it) and returns `{"finished": False, "iterations_done", "iterations_planned"}`."""
+    `checkpoint_dir`, `checkpoint_every`, `resume`, `devices`, `max_seconds`, `checkpoint_envs`,
+    `progress_fn`, `should_stop`: see `run_training`; `out`'s metrics.csv, eval_curve.csv and
+    tensorboard/ are written after every chunk (`run_training`'s `log_dir`). `shifts`: override dicts
+    of shifted dynamics on which the final policies are also evaluated (`evaluate_shifted`). A run that
+    `max_seconds` or `should_stop` stopped early writes no results to `out` (evaluation.json, learning
+    curve, policies; its last checkpoint holds it, and the live logs stay) and returns
+    `{"finished": False, "iterations_done", "iterations_planned"}`."""
     if env.name != task:
         raise ValueError(f"train_imitation: env {env.name!r} is not task {task!r}, whose defaults it would take")
     train_demos, test_demos = data.train_test_split(demos)
@@ -477,7 +703,8 @@ def train_imitation(task: str, method: str, env, demos, seeds: int, out: Path | 
     state, metrics = run_training(config, env, train_demos, seeds, seed, log, checkpoint_dir=checkpoint_dir,
                                   checkpoint_every=checkpoint_every, resume=resume, devices=devices,
                                   max_seconds=max_seconds, checkpoint_envs=checkpoint_envs,
-                                  held_out_demos=test_demos)
+                                  held_out_demos=test_demos, progress_fn=progress_fn, should_stop=should_stop,
+                                  log_dir=out)
     elapsed = time.time() - t0
     iterations_done = int(np.asarray(metrics["eval"]["eval/iteration"])[0, -1])
     if iterations_done < config.num_iterations:
@@ -498,8 +725,7 @@ def train_imitation(task: str, method: str, env, demos, seeds: int, out: Path | 
         summary["shifted"] = evaluate_shifted(task, config, state, shifts, seed=seed, log=log,
                                               expert_dir=demos.metadata.get("expert_dir"))
     if out is not None:
-        write_metrics(out, metrics)
-        plot_curve(out, metrics, f"{method} on {task}", config.expert_score)
+        plot_curve(out, metrics, f"{method} on {task}", config.expert_score, config.random_score)
         save_final_policies(out, state.policy_params, state.obs_stats, task=task, env=env, kind=config.policy,
                             hidden_size=config.hidden_size, method=method)
         (out / "evaluation.json").write_text(json.dumps(summary, indent=2))

@@ -17,10 +17,13 @@ Brax class; they differ from Gym's MuJoCo v4/v5 tasks). Actions are float32 ``[a
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import functools
 import inspect
+import io
 import math
+import sys
 import warnings
 from typing import Any
 
@@ -41,6 +44,22 @@ BRAX_NAMES = {
 }
 
 
+# what mujoco.mjx prints on stdout at its import when NVIDIA Warp (an optional GPU backend we do not use) is missing
+_WARP_LINES = ("Failed to import warp:", "Failed to import mujoco_warp:")
+
+
+def import_mjx() -> None:
+    """Imports `mujoco.mjx` once, dropping the `Failed to import warp` lines it prints without NVIDIA Warp;
+    anything else it prints passes through. Brax imports `mujoco.mjx`: call this before importing Brax."""
+    if "mujoco.mjx" in sys.modules:
+        return
+    printed = io.StringIO()
+    with contextlib.redirect_stdout(printed):
+        import mujoco.mjx  # noqa: F401
+    sys.stdout.write("".join(line for line in printed.getvalue().splitlines(keepends=True)
+                             if not line.startswith(_WARP_LINES)))
+
+
 def scale_body_mass(sys, body: str, scale: float):
     """Brax ``System`` ``sys`` with the mass of body ``body`` (a MuJoCo body name) times ``scale``.
 
@@ -53,6 +72,7 @@ def scale_body_mass(sys, body: str, scale: float):
     Raises:
       ValueError: ``scale`` is not a finite number > 0, or the model has no body ``body``.
     """
+    import_mjx()
     import mujoco
     from mujoco import mjx
 
@@ -88,6 +108,7 @@ SYSTEM_OVERRIDES: dict[str, Any] = {
 
 
 def _brax_env_class(name: str):
+    import_mjx()
     from brax import envs as brax_envs
 
     return brax_envs._envs[BRAX_NAMES[name]]
