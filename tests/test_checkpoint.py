@@ -476,11 +476,12 @@ def test_resume_without_checkpoints_is_one_clear_line(capsys, tmp_path):
 
 
 def test_a_fresh_run_does_not_write_over_checkpoints(capsys, reference, tmp_path):
+    """Without --overwrite a run folder is refused as it is; with it, the whole run is replaced
+    (tests/test_watch.py)."""
     out = tmp_path / "run"
     shutil.copytree(reference, out)
     before = {p: p.read_bytes() for p in out.rglob("*") if p.is_file()}
     run_error(capsys, [*TINY, "--out", out], "--overwrite")  # a folder holding results
-    run_error(capsys, [*TINY, "--out", out, "--overwrite"], "holds checkpoints of an earlier run", "--resume")
     assert {p: p.read_bytes() for p in out.rglob("*") if p.is_file()} == before
 
 
