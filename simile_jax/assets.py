@@ -1,5 +1,10 @@
-"""Files shipped with the package: experts (classic control and the MuJoCo tasks) and the classic tasks' K = 10
-demonstrations."""
+"""Files shipped with the package: experts (classic control and the MuJoCo tasks), the classic tasks' K = 10
+demonstrations and the MuJoCo tasks' K = 25.
+
+The MuJoCo demonstrations live in experiments/demos/ (where they are made and documented);
+assets/demos/TASK.npz are symbolic links to them, which a wheel or sdist build copies as files
+(8.6 MB for the six), so an installed package holds whatever those files hold when it is built.
+"""
 
 from __future__ import annotations
 

@@ -308,3 +308,11 @@ def test_importing_mjx_prints_no_warp_lines():
     env = dict(os.environ, PYTHONPATH=str(Path(__file__).parents[1]))
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=120)
     assert result.stdout == "done\n" and "warp" not in result.stderr, (result.stdout, result.stderr)
+
+
+def test_the_mujoco_demonstrations_are_shipped():
+    """Every experiments/demos/TASK.npz is the package's `assets.demos_path(TASK)` (a link the wheel copies)."""
+    made = sorted((Path(__file__).parents[1] / "experiments" / "demos").glob("*.npz"))
+    assert {p.stem for p in made} >= {"ant", "halfcheetah", "hopper", "walker2d"}
+    for path in made:
+        assert assets.demos_path(path.stem).samefile(path), path
