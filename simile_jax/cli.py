@@ -6,9 +6,15 @@
     simile-jax demos     --env NAME --expert DIR --trajectories K --out FILE.npz
     simile-jax train     --env NAME --method gail|irl|bc [--simile] --seeds N --demos FILE --out DIR
 
-A mistake of the user's (unknown task, bad file, existing output folder, bad option, nothing to
-resume) prints one line on stderr and exits with status 2; nothing is deleted. A run whose state
-turns NaN or infinite stops with one line and status 1, its last good checkpoint kept.
+A mistake of the user's (unknown task, bad file, existing output folder, an output folder that
+cannot be written, bad option, nothing to resume) prints one line on stderr and exits with status 2,
+before any work; nothing is deleted. A run whose state turns NaN or infinite stops with one line and
+status 1, its last good checkpoint kept. Ctrl-C stops a run at its chunk boundary, checkpointed (a
+second Ctrl-C, or one while compiling: at once), prints the command that resumes it and exits with
+status 130. `train --overwrite` replaces the earlier run in OUT as a whole, and puts it back if the
+new run fails before its first chunk. Progress: a line for the compile, then one per chunk; a
+progress bar on a terminal. JAX's persistent compilation cache is on (`--no-compilation-cache`).
+See docs/running.md.
 
 `train` and `expert` save the whole training state under OUT/checkpoints/ after every chunk
 (`--checkpoint-every N` chunks, 0: never; the last two kept); `--resume` continues a killed run in
@@ -545,7 +551,8 @@ def evaluate_in_gymnasium(policy, params, obs_stats, meta: dict, env_id: str, ep
     with warnings.catch_warnings(record=True) as held:
         try:
             genv = gymnasium.make(env_id, **kwargs)
-        except gymnasium.error.DependencyNotInstalled as err:
+        except (gymnasium.error.DependencyNotInstalled, ImportError) as err:
+            # gymnasium's MuJoCo tasks import imageio (for rendering) at once: without it, a ModuleNotFoundError
             raise UsageError(f"gymnasium:{env_id} needs packages that are not installed ({err}); "
                              f"install them with `pip install 'simile-jax[gymnasium-mujoco]'`") from None
         except gymnasium.error.Error as err:

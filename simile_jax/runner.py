@@ -329,10 +329,8 @@ def run_training(config: train.TrainConfig, env, demos, seeds: int, seed: int = 
     log(f"  compiling the training program ({seeds} seed{'s' if seeds > 1 else ''} x {config.num_envs} envs, "
         f"{chunk_iterations} iteration{'s' if chunk_iterations > 1 else ''} a chunk)")
     init = init.lower(keys).compile()
-    state = init(keys)
-    run_chunk = run.lower(state, expert).compile()
     compile_seconds = time.time() - compile_start
-    log(f"  compiled in {compile_seconds:.1f} s")
+    state = init(keys)
     live = MetricsLog(log_dir) if log_dir is not None else None
     steps_per_iteration = seeds * config.num_envs * config.rollout_length
     done, chunks, last_saved, seconds, calls = 0, [], None, [], []
@@ -360,6 +358,11 @@ def run_training(config: train.TrainConfig, env, demos, seeds: int, seed: int = 
             checkpoint.write_calls(checkpoint_dir, calls)
         if resume:
             log(f"  resuming from iteration {done}/{config.num_iterations} ({checkpoint_dir / str(done)})")
+        if done < config.num_iterations:  # the state as restored has the avals of a fresh one
+            compile_start = time.time()
+            run_chunk = run.lower(state, expert).compile()
+            compile_seconds += time.time() - compile_start
+        log(f"  compiled in {compile_seconds:.1f} s")
         start = time.time()
         total_chunks = config.num_iterations // chunk_iterations
         for c in range(done // chunk_iterations, total_chunks):

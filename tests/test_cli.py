@@ -405,12 +405,14 @@ def test_eval_in_gymnasium_errors(capsys, monkeypatch, policy_dir, hopper_policy
     run_error(capsys, ["eval", "--policy", hopper_policy_dir, "--env", "hopper", "--gym-kwargs", "{}"],
               "--gym-kwargs applies to gymnasium:ENV_ID only")
 
-    def missing(*args, **kwargs):
-        raise gymnasium.error.DependencyNotInstalled("No module named 'imageio'")
+    for error in (gymnasium.error.DependencyNotInstalled("MuJoCo is not installed"),
+                  ModuleNotFoundError("No module named 'imageio'")):  # what gymnasium raises without imageio
+        def missing(*args, error=error, **kwargs):
+            raise error
 
-    monkeypatch.setattr(gymnasium, "make", missing)
-    run_error(capsys, ["eval", "--policy", hopper_policy_dir, "--env", "gymnasium:Hopper-v5"],
-              "pip install 'simile-jax[gymnasium-mujoco]'")
+        monkeypatch.setattr(gymnasium, "make", missing)
+        run_error(capsys, ["eval", "--policy", hopper_policy_dir, "--env", "gymnasium:Hopper-v5"],
+                  str(error), "pip install 'simile-jax[gymnasium-mujoco]'")
 
 
 # ---------------------------------------------------------------------------------------------

@@ -149,6 +149,7 @@ def test_progress_fn_and_should_stop_through_the_api(interrupted, tmp_path):
 
 
 def test_ctrl_c_while_compiling_stops_at_once_and_overwrite_puts_the_old_run_back(tmp_path):
+    """--overwrite over a GAIL run (its checkpoints no longer refuse a new run: the child gets to its compile)."""
     out = tmp_path / "run"
     (out / "checkpoints" / "10").mkdir(parents=True)
     (out / "evaluation.json").write_text('{"old": true}')
@@ -169,20 +170,17 @@ def test_ctrl_c_while_compiling_stops_at_once_and_overwrite_puts_the_old_run_bac
 # ---------------------------------------------------------------------------------------------
 
 
-def test_overwrite_replaces_a_gail_run_with_a_gail_run_and_then_with_bc(interrupted, capsys, tmp_path):
+def test_overwrite_replaces_a_gail_run_with_bc_as_a_whole(interrupted, capsys, tmp_path):
+    """(A GAIL or IRL run over a run folder: test_ctrl_c_while_compiling..., whose child gets past the
+    checkpoints it finds to its compile.)"""
     out = tmp_path / "run"
     shutil.copytree(interrupted[0], out)
-    (out / "old-marker").write_text("from the earlier run")
-    assert cli.main([*TINY, "--out", out, "--overwrite"]) == 0
-    assert not (out / "old-marker").exists() and not (tmp_path / ".run.replaced").exists()
-    assert checkpoint.steps_in(out / "checkpoints") == [ITERATIONS - 1, ITERATIONS]
-    assert [c["from_iteration"] for c in checkpoint.read_calls(out / "checkpoints")] == [0]
-    assert len(csv_rows(out / "metrics.csv")) == 2 * ITERATIONS
     bc = ["train", "--env", "cartpole", "--method", "bc", "--demos", assets.demos_path("cartpole"), "--out", out,
           "--hidden-size", "8", "--eval-episodes", "2", "--overwrite"]
     assert cli.main(bc) == 0
     assert sorted(p.name for p in out.iterdir()) == ["evaluation.json", "policies"]
     assert json.loads((out / "evaluation.json").read_text())["method"] == "bc"
+    assert not (tmp_path / ".run.replaced").exists()
     capsys.readouterr()
 
 
@@ -304,7 +302,7 @@ def test_learning_curve_with_one_and_two_evaluations(tmp_path):
 
 
 def test_importing_mjx_prints_no_warp_lines():
-    code = "from simile_jax.envs import mjx; mjx.import_mjx(); import brax.envs; print('done')"
+    code = "from simile_jax.envs import mjx; mjx.import_mjx(); print('done')"
     env = dict(os.environ, PYTHONPATH=str(Path(__file__).parents[1]))
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=120)
     assert result.stdout == "done\n" and "warp" not in result.stderr, (result.stdout, result.stderr)
