@@ -15,7 +15,8 @@ Sign conventions (docs/simile.md):
   decoupled weight decay. What keeps it stable: the tanh bound, the weight decay, a small
   learning rate and few steps per iteration (docs/simile.md).
 - `fusion="adaboost"`: the loss trains the AdaBoost-fused score of each window (adaboost.py)
-  and the policy's per-step rewards are weighted by the normalised `alpha_t`.
+  and the policy's per-step rewards are weighted by the normalised `alpha_t`; `fusion_alphas`
+  names the rule that makes the alphas (`adaboost.ALPHA_RULES`).
 """
 
 from __future__ import annotations
@@ -78,19 +79,22 @@ def _metrics(loss, expert_scores, policy_scores, expert: SequenceBatch, policy: 
     }
 
 
-def _alphas(fusion: str, expert_scores, policy_scores, expert: SequenceBatch, policy: SequenceBatch):
+def _alphas(fusion: str, expert_scores, policy_scores, expert: SequenceBatch, policy: SequenceBatch,
+            rule: str = "sequential"):
     window = expert_scores.shape[0]
     if fusion == "none":
         return jnp.ones((window,), jnp.float32)
     scores = jnp.concatenate([expert_scores, policy_scores], axis=1)
     labels = jnp.concatenate([jnp.ones(expert_scores.shape[1]), -jnp.ones(policy_scores.shape[1])])
     mask = jnp.concatenate([expert.mask, policy.mask], axis=1)
-    return adaboost.adaboost_alphas(scores, labels, mask)
+    return adaboost.alphas_by_rule(scores, labels, mask, rule)
 
 
-def _check(fusion, reward_form=None, fusion_reward="alpha"):
+def _check(fusion, reward_form=None, fusion_reward="alpha", fusion_alphas="sequential"):
     if fusion not in FUSIONS:
         raise ValueError(f"unknown fusion {fusion!r}; expected one of {FUSIONS}")
+    if fusion_alphas not in adaboost.ALPHA_RULES:
+        raise ValueError(f"unknown fusion_alphas {fusion_alphas!r}; expected one of {adaboost.ALPHA_RULES}")
     if fusion_reward not in FUSION_REWARDS:
         raise ValueError(f"unknown fusion_reward {fusion_reward!r}; expected one of {FUSION_REWARDS}")
     if reward_form is not None and reward_form not in REWARD_FORMS:
@@ -137,14 +141,14 @@ def _learner(classifier, window, optimizer, num_steps, loss_fn, reward_fn, fusio
 
 def make_gail(classifier: Classifier, window: int, learning_rate, num_steps: int = 1,
               fusion: str = "none", reward_form: str = "positive", weight_decay=0.0,
-              fusion_reward: str = "alpha") -> ClassifierLearner:
+              fusion_reward: str = "alpha", fusion_alphas: str = "sequential") -> ClassifierLearner:
     """GAIL's discriminator (Algorithm 2): logistic regression, expert (label 1) against policy."""
-    _check(fusion, reward_form, fusion_reward)
+    _check(fusion, reward_form, fusion_reward, fusion_alphas)
     optimizer = optax.adamw(learning_rate, weight_decay=weight_decay)
 
     def loss_fn(params, expert, policy, return_alphas=False):
         h_e, h_p = _scores(classifier, params, expert), _scores(classifier, params, policy)
-        alphas = _alphas(fusion, h_e, h_p, expert, policy)
+        alphas = _alphas(fusion, h_e, h_p, expert, policy, fusion_alphas)
         if return_alphas:
             return None, alphas
         if fusion == "adaboost":
@@ -162,21 +166,21 @@ def make_gail(classifier: Classifier, window: int, learning_rate, num_steps: int
 
 def make_irl(classifier: Classifier, window: int, learning_rate, num_steps: int = 1,
              fusion: str = "none", r_max=1.0, weight_decay=1e-3, reward_form: str = "positive",
-             fusion_reward: str = "alpha") -> ClassifierLearner:
+             fusion_reward: str = "alpha", fusion_alphas: str = "sequential") -> ClassifierLearner:
     """Vanilla IRL's reward network (Algorithm 1): `R = r_max * tanh(h)`, minimising the reward gap.
 
     The policy is given `R + r_max` in [0, 2 r_max] (`reward_form="positive"`) or `R - r_max` in
     [-2 r_max, 0] (`"negative"`): the gap is blind to a constant, but where episodes end the sign
     decides whether the agent seeks or avoids the end (docs/simile.md).
     """
-    _check(fusion, reward_form, fusion_reward)
+    _check(fusion, reward_form, fusion_reward, fusion_alphas)
     shift = r_max if reward_form == "positive" else -r_max
     optimizer = optax.adamw(learning_rate, weight_decay=weight_decay)
 
     def loss_fn(params, expert, policy, return_alphas=False):
         r_e = r_max * jnp.tanh(_scores(classifier, params, expert))
         r_p = r_max * jnp.tanh(_scores(classifier, params, policy))
-        alphas = _alphas(fusion, r_e, r_p, expert, policy)
+        alphas = _alphas(fusion, r_e, r_p, expert, policy, fusion_alphas)
         if return_alphas:
             return None, alphas
         if fusion == "adaboost":

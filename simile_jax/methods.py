@@ -26,12 +26,31 @@ METHOD_SWITCHES: dict[str, dict] = {
                                    fusion_reward="uniform"),
     "irl+simile-unweighted": dict(method="irl", policy="lstm", classifier="lstm", fusion="adaboost",
                                   fusion_reward="uniform"),
+    # other readings of SIMILE (issue 38, docs/simile.md), one switch each: alphas that do not depend
+    # on the order of the window's steps (TrainConfig.fusion_alphas), ...
+    "gail+simile-order-free": dict(method="gail", policy="lstm", classifier="lstm", fusion="adaboost",
+                                   fusion_alphas="independent"),
+    "gail+simile-greedy": dict(method="gail", policy="lstm", classifier="lstm", fusion="adaboost",
+                               fusion_alphas="greedy"),
+    "irl+simile-order-free": dict(method="irl", policy="lstm", classifier="lstm", fusion="adaboost",
+                                  fusion_alphas="independent"),
+    # ... the policy's reward scored before the classifier's update, as GAIL's code does
+    # (TrainConfig.reward_timing), ...
+    "gail+simile-reward-first": dict(method="gail", policy="lstm", classifier="lstm", fusion="adaboost",
+                                     reward_timing="before-update"),
+    # ... and the LSTM policy without a_{t-1} (TrainConfig.policy_prev_action)
+    "gail+simile-no-prev-action": dict(method="gail", policy="lstm", classifier="lstm", fusion="adaboost",
+                                       policy_prev_action=False),
+    "gail+lstm-policy-no-prev-action": dict(method="gail", policy="lstm", classifier="mlp", fusion="none",
+                                            policy_prev_action=False),
 }
 # TRPO on the true reward, MLP or LSTM policy (experts; the policy's learning or cost alone, without
 # a classifier): for sweeps and benchmarks, not imitation methods, so not in METHOD_NAMES
 RL_SWITCHES: dict[str, dict] = {
     "rl": dict(method="rl", policy="mlp", classifier="mlp", fusion="none"),
     "rl+lstm": dict(method="rl", policy="lstm", classifier="mlp", fusion="none"),
+    "rl+lstm-no-prev-action": dict(method="rl", policy="lstm", classifier="mlp", fusion="none",
+                                   policy_prev_action=False),
 }
 TABLE1_METHODS = ("bc", "irl", "irl+simile", "gail", "gail+simile")
 METHOD_NAMES = ("bc", "bc+simile") + tuple(METHOD_SWITCHES)

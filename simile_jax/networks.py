@@ -272,14 +272,17 @@ class Policy(NamedTuple):
 
 
 def make_policy(kind: str, obs_size: int, action_size: int, discrete: bool, hidden_size: int = 100,
-                unroll: int = 1) -> Policy:
-    """The paper's policies: `kind="mlp"` (sees `s_t`) or `kind="lstm"` (SIMILE, sees `[s_t, a_{t-1}]`).
+                unroll: int = 1, prev_action: bool = True) -> Policy:
+    """The paper's policies: `kind="mlp"` (sees `s_t`) or `kind="lstm"` (SIMILE, sees `[s_t, a_{t-1}]`;
+    with `prev_action=False` it sees `s_t` alone: no action input, its `w_x` `[O, 4H]` instead of
+    `[O + A, 4H]`, and `step` and `sequence` take a `prev_action` that they check and ignore).
 
     Heads: categorical logits `[..., A]` when `discrete`, else a diagonal Gaussian with a
     state-independent log-std (initialised at 0).
     """
     recurrent = kind == "lstm"
-    input_size = obs_size + (action_size if recurrent else 0)
+    reads_action = recurrent and prev_action
+    input_size = obs_size + (action_size if reads_action else 0)
     torso = make_torso(kind, input_size, hidden_size, unroll)
     dist = distributions.for_action_space(discrete)
 
@@ -291,7 +294,7 @@ def make_policy(kind: str, obs_size: int, action_size: int, discrete: bool, hidd
         return params
 
     def _inputs(obs, prev_action, reset):
-        if not recurrent:
+        if not reads_action:
             return obs
         keep = (1.0 - reset.astype(jnp.float32))[..., None]
         return jnp.concatenate([obs, encode_action(prev_action, action_size, discrete) * keep], axis=-1)

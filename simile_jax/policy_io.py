@@ -1,7 +1,8 @@
 """Saving and loading a trained policy: a folder with `policy.json` and an orbax checkpoint.
 
 Layout of a policy folder:
-    policy.json   what the policy is: task, network kind and sizes, package version
+    policy.json   what the policy is: task, network kind and sizes, package version; "prev_action":
+                  false for an LSTM policy that reads s_t alone (absent: it reads a_{t-1} too)
     params/       orbax checkpoint of {"params": policy parameters, "obs_stats": normaliser}
     evaluation.json (optional, written by the CLI) true-return statistics
 """
@@ -28,8 +29,9 @@ class PolicyFileError(ValueError):
 
 def save_policy(directory, policy_params, obs_stats, *, task: str, kind: str, hidden_size: int,
                 observation_size: int, action_size: int, discrete: bool, extra: dict | None = None,
-                overwrite: bool = False) -> Path:
-    """Writes the policy to `directory` (created; must not hold a policy already unless `overwrite`)."""
+                overwrite: bool = False, prev_action: bool = True) -> Path:
+    """Writes the policy to `directory` (created; must not hold a policy already unless `overwrite`).
+    `prev_action`: whether an LSTM policy reads a_{t-1} (`networks.make_policy`)."""
     if kind not in networks.TORSOS:
         raise ValueError(f"save_policy: unknown kind {kind!r}; expected one of {networks.TORSOS}")
     directory = Path(directory).absolute()
@@ -38,6 +40,8 @@ def save_policy(directory, policy_params, obs_stats, *, task: str, kind: str, hi
     directory.mkdir(parents=True, exist_ok=True)
     meta = {"task": task, "kind": kind, "hidden_size": hidden_size, "observation_size": observation_size,
             "action_size": action_size, "discrete": discrete, "simile_jax_version": simile_jax.__version__}
+    if not prev_action:
+        meta["prev_action"] = False
     meta.update(extra or {})
     tree = {"params": jax.device_get(policy_params), "obs_stats": jax.device_get(obs_stats)}
     with ocp.StandardCheckpointer() as checkpointer:
@@ -74,7 +78,8 @@ def load_policy(directory, task: str | None = None):
         raise PolicyFileError(f"{directory} holds a policy for {meta['task']!r}, not {task!r}")
     try:
         policy = networks.make_policy(meta["kind"], meta["observation_size"], meta["action_size"],
-                                      meta["discrete"], meta["hidden_size"])
+                                      meta["discrete"], meta["hidden_size"],
+                                      prev_action=meta.get("prev_action", True))
         target = {"params": policy.init(jax.random.key(0)),
                   "obs_stats": normalizer.init_stats(meta["observation_size"])}
         with ocp.StandardCheckpointer() as checkpointer:

@@ -445,7 +445,7 @@ def evaluate_shifted(task: str, config: train.TrainConfig, state, shifts, episod
     for overrides in shifts:
         env = envs.make(task, **overrides)
         policy = networks.make_policy(config.policy, env.observation_size, env.action_size, env.discrete,
-                                      config.hidden_size)
+                                      config.hidden_size, prev_action=config.policy_prev_action)
         keys = jax.random.split(jax.random.key(seed), state.iteration.shape[0])
         evaluate = jax.vmap(lambda s, k: rollout.evaluate(env, policy, s.policy_params, s.obs_stats, k, episodes))
         per_seed = np.asarray(jax.jit(evaluate)(state, keys)).mean(axis=1)
@@ -501,15 +501,16 @@ def train_imitation(task: str, method: str, env, demos, seeds: int, out: Path | 
         write_metrics(out, metrics)
         plot_curve(out, metrics, f"{method} on {task}", config.expert_score)
         save_final_policies(out, state.policy_params, state.obs_stats, task=task, env=env, kind=config.policy,
-                            hidden_size=config.hidden_size, method=method)
+                            hidden_size=config.hidden_size, method=method, prev_action=config.policy_prev_action)
         (out / "evaluation.json").write_text(json.dumps(summary, indent=2))
     return summary
 
 
 def save_final_policies(out: Path, policy_params, obs_stats, *, task: str, env, kind: str, hidden_size: int,
-                        method: str) -> list[Path]:
+                        method: str, prev_action: bool = True) -> list[Path]:
     """Writes seed i's policy (leading axis [S] of `policy_params` and `obs_stats`) to
-    `out/policies/seed_i`, loadable by `policy_io.load_policy` and `simile-jax eval --policy`.
+    `out/policies/seed_i`, loadable by `policy_io.load_policy` and `simile-jax eval --policy`
+    (`prev_action`: see `policy_io.save_policy`).
 
     The folder is written whole beside the old one and then swapped in, so a run written again
     (resumed after it finished, or `--overwrite`) replaces its policies and a crash mid-write
@@ -525,7 +526,8 @@ def save_final_policies(out: Path, policy_params, obs_stats, *, task: str, env, 
         policy_io.save_policy(fresh / f"seed_{i}", jax.tree.map(lambda x: x[i], params),
                               jax.tree.map(lambda x: x[i], stats), task=task, kind=kind, hidden_size=hidden_size,
                               observation_size=env.observation_size, action_size=env.action_size,
-                              discrete=env.discrete, extra={"trained_by": method, "seed_index": i})
+                              discrete=env.discrete, extra={"trained_by": method, "seed_index": i},
+                              prev_action=prev_action)
     if final.exists():
         final.rename(old)
     fresh.rename(final)

@@ -42,9 +42,10 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from simile_jax import advantages, checks, classifier, data, networks, normalizer, rollout, trpo
+from simile_jax import adaboost, advantages, checks, classifier, data, networks, normalizer, rollout, trpo
 
 METHODS = ("rl", "gail", "irl")
+REWARD_TIMINGS = ("after-update", "before-update")
 
 
 def _static(default):
@@ -63,6 +64,15 @@ class TrainConfig:
     # with fusion, the policy's per-step rewards: "alpha" (weighted by alpha_t / mean alpha, step t of
     # its classifier window) or "uniform" (unweighted; the alphas then only fuse the classifier's loss)
     fusion_reward: str = _static("alpha")
+    # with fusion, the rule that makes the alphas (adaboost.py, docs/simile.md): "sequential" (discrete
+    # AdaBoost walking the window's steps t = 0..W-1 in order), "independent" (each step's own error
+    # under uniform weights) or "greedy" (AdaBoost choosing from the pool of the W steps)
+    fusion_alphas: str = _static("sequential")
+    # when the policy's reward is scored: "after-update" (by the classifier just updated on this
+    # batch) or "before-update" (GAIL's code: by the classifier as it was, params and alphas, then update)
+    reward_timing: str = _static("after-update")
+    # whether the LSTM policy reads a_{t-1} beside s_t (False: s_t alone, no action input at all)
+    policy_prev_action: bool = _static(True)
     reward_form: str = _static("positive")  # reward sign: "positive" (GAIL -log(1-D), IRL R + r_max) or "negative"
     num_envs: int = _static(100)  # B, parallel environments
     rollout_length: int = _static(50)  # T, steps per env per iteration
@@ -112,6 +122,15 @@ def validate_config(config: TrainConfig) -> None:
     if config.fusion_reward not in classifier.FUSION_REWARDS:
         raise ValueError(f"unknown fusion_reward {config.fusion_reward!r}; expected one of "
                          f"{classifier.FUSION_REWARDS}")
+    if config.fusion_alphas not in adaboost.ALPHA_RULES:
+        raise ValueError(f"unknown fusion_alphas {config.fusion_alphas!r}; expected one of {adaboost.ALPHA_RULES}")
+    if config.reward_timing not in REWARD_TIMINGS:
+        raise ValueError(f"unknown reward_timing {config.reward_timing!r}; expected one of {REWARD_TIMINGS}")
+    if not isinstance(config.policy_prev_action, bool):
+        raise ValueError(f"policy_prev_action must be True or False, got {config.policy_prev_action!r}")
+    if not config.policy_prev_action and config.policy != "lstm":
+        raise ValueError("policy_prev_action=False changes only the LSTM policy (the MLP policy sees s_t alone); "
+                         "leave it True with policy 'mlp'")
     if config.reward_form not in classifier.REWARD_FORMS:
         raise ValueError(f"unknown reward_form {config.reward_form!r}; expected one of {classifier.REWARD_FORMS}")
     for name in ("num_envs", "rollout_length", "num_iterations", "eval_every", "eval_episodes", "hidden_size",
@@ -322,7 +341,7 @@ def make_trainer(config: TrainConfig, env, demos=None, mesh: jax.sharding.Mesh |
     if cfg.method != "rl" and demos is None:
         raise ValueError(f"method {cfg.method!r} needs expert demonstrations")
     policy = networks.make_policy(cfg.policy, env.observation_size, env.action_size, env.discrete, cfg.hidden_size,
-                                  cfg.lstm_unroll)
+                                  cfg.lstm_unroll, prev_action=cfg.policy_prev_action)
     value_net = networks.make_value(env.observation_size, cfg.hidden_size)
     value_opt = optax.adam(cfg.value_lr)
     trpo_config = trpo.TRPOConfig(max_kl=cfg.max_kl, cg_iters=cfg.cg_iters, cg_damping=cfg.cg_damping,
@@ -343,10 +362,12 @@ def make_trainer(config: TrainConfig, env, demos=None, mesh: jax.sharding.Mesh |
                                        cfg.hidden_size, cfg.lstm_unroll)
         if cfg.method == "gail":
             learner = classifier.make_gail(net, W, cfg.classifier_lr, cfg.classifier_steps, cfg.fusion,
-                                           cfg.reward_form, cfg.classifier_weight_decay, cfg.fusion_reward)
+                                           cfg.reward_form, cfg.classifier_weight_decay, cfg.fusion_reward,
+                                           cfg.fusion_alphas)
         else:
             learner = classifier.make_irl(net, W, cfg.classifier_lr, cfg.classifier_steps, cfg.fusion, cfg.r_max,
-                                          cfg.classifier_weight_decay, cfg.reward_form, cfg.fusion_reward)
+                                          cfg.classifier_weight_decay, cfg.reward_form, cfg.fusion_reward,
+                                          cfg.fusion_alphas)
 
     def init(key):
         key_policy, key_value, key_classifier, key_env, key_run = jax.random.split(key, 5)
@@ -370,12 +391,16 @@ def make_trainer(config: TrainConfig, env, demos=None, mesh: jax.sharding.Mesh |
         policy_batch = policy_windows((traj.obs - expert.obs_mean) / expert.obs_std, traj.action, traj.reset, W)
         expert_batch = classifier.sample_expert_windows(key, expert.obs, expert.actions, expert.reset, W,
                                                         B * (T // W))
+        if cfg.reward_timing == "before-update":  # scored by the classifier as it was (GAIL's code)
+            reward = learner.reward(state.classifier_state, policy_batch)
         classifier_state, metrics = learner.update(state.classifier_state, expert_batch, policy_batch)
+        if cfg.reward_timing == "after-update":  # scored by the classifier just updated on this batch
+            reward = learner.reward(classifier_state, policy_batch)
         if expert.held_out is not None:
             held_out = classifier.sample_expert_windows(jax.random.fold_in(key, 1), *expert.held_out, W,
                                                         min(HELD_OUT_WINDOWS, B * (T // W)))
             metrics["held_out_expert_accuracy"] = jnp.mean(learner.scores(classifier_state, held_out) > 0)
-        return classifier_state, steps_of(learner.reward(classifier_state, policy_batch), T), metrics
+        return classifier_state, steps_of(reward, T), metrics
 
     def iteration(state: TrainState, expert: ExpertData | None = None):
         expert = default_expert if expert is None else expert

@@ -221,3 +221,149 @@ def test_step_weights_mean_one(seed):
     np.testing.assert_allclose(w.mean(), 1.0, rtol=1e-6)
     np.testing.assert_allclose(w, np.asarray(alphas) / np.asarray(alphas).mean(), rtol=1e-6)
     np.testing.assert_array_equal(adaboost.step_weights(jnp.zeros(4)), np.ones(4))
+
+
+# ---------------------------------------------------------------------------------------------
+# Order-free rules (issue 38): "independent" and "greedy".
+# ---------------------------------------------------------------------------------------------
+
+
+def np_independent(scores, labels, mask, clip=1e-6):
+    """Each step's alpha from its own error under uniform weights, in float64."""
+    scores, labels, mask = (np.asarray(x, np.float64) for x in (scores, labels, mask))
+    out = np.zeros(scores.shape[0])
+    for t in range(scores.shape[0]):
+        m = mask[t]
+        if m.sum() == 0:
+            continue
+        eps = np.sum(m * (np.where(scores[t] >= 0, 1.0, -1.0) != labels)) / m.sum()
+        eps = min(max(eps, clip), 1 - clip)
+        out[t] = max(0.0, 0.5 * np.log((1 - eps) / eps))
+    return out
+
+
+def np_greedy(scores, labels, mask, clip=1e-6):
+    """AdaBoost over the pool of steps, round by round (the module docstring), in float64."""
+    scores, labels, mask = (np.asarray(x, np.float64) for x in (scores, labels, mask))
+    w_steps, n = scores.shape
+    pred = np.where(scores >= 0, 1.0, -1.0)
+    real = mask.sum(axis=1) > 0
+    w = np.full(n, 1.0 / n)
+    out = np.zeros(w_steps)
+    for _ in range(w_steps):
+        eps = np.array([np.sum(w * mask[t] * (pred[t] != labels)) / np.sum(w * mask[t]) if real[t] else np.inf
+                        for t in range(w_steps)])
+        margin = (scores * labels * mask).sum(1) / np.maximum(mask.sum(1), 1.0)
+        best = max(np.flatnonzero(eps == eps.min()), key=lambda t: margin[t])  # ties: the widest margin
+        if not real[best]:
+            break
+        e = min(max(eps[best], clip), 1 - clip)
+        alpha = max(0.0, 0.5 * np.log((1 - e) / e))
+        if alpha == 0:
+            break
+        group = [t for t in range(w_steps) if real[t] and np.array_equal(mask[t], mask[best])
+                 and np.array_equal(pred[t][mask[t] > 0], pred[best][mask[best] > 0])]
+        out[group] += alpha / len(group)
+        w = w * np.exp(-alpha * labels * pred[best] * mask[best])
+        w = w / w.sum()
+        if eps[best] <= clip:
+            break
+    return out
+
+
+def rising_accuracy_batch(seed, errors=(0.3, 0.2, 0.1, 0.05, 0.02, 0.01), n=2000, nested=False):
+    """Step t of each window is wrong with probability errors[t] (|h| random): independently, or
+    `nested` (as a recurrent classifier's steps are correlated: window n has a difficulty d_n ~ U(0, 1)
+    and step t is wrong where d_n < errors[t], so an accurate step's mistakes are a less accurate one's too)."""
+    rng = np.random.default_rng(seed)
+    labels = np.where(rng.random(n) < 0.5, 1.0, -1.0)
+    draws = rng.random((1 if nested else len(errors), n))
+    wrong = draws < np.asarray(errors)[:, None]
+    scores = np.where(wrong, -1.0, 1.0) * labels * rng.uniform(0.1, 2.0, (len(errors), n))
+    return scores.astype(np.float32), labels.astype(np.float32), np.ones(scores.shape, np.float32)
+
+
+RULES = {"independent": np_independent, "greedy": np_greedy}
+
+
+@pytest.mark.parametrize("rule", list(RULES))
+@pytest.mark.parametrize("seed", range(3))
+def test_order_free_rules_match_numpy(rule, seed):
+    scores, labels, mask = random_batch(seed)
+    got = np.asarray(jax.jit(adaboost.alphas_by_rule, static_argnums=3)(scores, labels, mask, rule))
+    np.testing.assert_allclose(got, RULES[rule](scores, labels, mask), rtol=1e-4, atol=1e-5)
+
+
+def test_independent_alphas_are_each_steps_uniform_error_alpha():
+    # step t's alpha is what the sequential rule gives it as its first step (uniform weights)
+    scores, labels, mask = random_batch(5)
+    got = np.asarray(adaboost.independent_alphas(scores, labels, mask))
+    for t in range(scores.shape[0]):
+        first = np.asarray(alphas_jit(scores[t:t + 1], labels, mask[t:t + 1]))[0]
+        np.testing.assert_allclose(got[t], first, rtol=1e-6)
+
+
+@pytest.mark.parametrize("rule", list(RULES))
+def test_order_free_rules_give_the_most_accurate_steps_the_most_weight(rule):
+    """Accuracy rising along the window, with correlated mistakes: the order-free weights rise with
+    it; the sequential rule's do not (the most accurate step comes after others that made the same
+    mistakes, so its weighted error is near 0.5)."""
+    scores, labels, mask = rising_accuracy_batch(0, nested=True)
+    got = np.asarray(adaboost.alphas_by_rule(scores, labels, mask, rule))
+    assert int(np.argmax(got)) == scores.shape[0] - 1, got
+    if rule == "independent":
+        assert np.all(np.diff(got) > 0), got
+    sequential = np.asarray(adaboost.adaboost_alphas(scores, labels, mask))
+    assert int(np.argmax(sequential)) != scores.shape[0] - 1, sequential
+
+
+@pytest.mark.parametrize("rule", list(RULES))
+@pytest.mark.parametrize("duplicate", [(1, 4), (5, 2)], ids=["weak", "best"])
+def test_identical_steps_share_their_weight_equally(rule, duplicate):
+    """Step `dst` a copy of step `src`: both get one weight. For "greedy" the pair shares what one
+    of them alone would get (the copy adds no weak classifier)."""
+    src, dst = duplicate
+    scores, labels, mask = rising_accuracy_batch(1)
+    copied = scores.copy()
+    copied[dst] = scores[src]
+    got = np.asarray(adaboost.alphas_by_rule(copied, labels, mask, rule))
+    assert got[src] > 0 and got[src] == got[dst], got
+    sequential = np.asarray(adaboost.adaboost_alphas(copied, labels, mask))
+    assert sequential[max(duplicate)] < 0.1 * sequential[min(duplicate)]  # the later copy: error near 0.5
+    if rule == "greedy":
+        alone = np.asarray(adaboost.greedy_alphas(np.delete(copied, dst, 0), labels, mask[:-1]))
+        np.testing.assert_allclose(got[src] * 2, alone[src if src < dst else src - 1], rtol=1e-5)
+
+
+@pytest.mark.parametrize("rule", list(RULES))
+@pytest.mark.parametrize("seed", range(3))
+def test_order_free_weights_permute_with_the_steps(rule, seed):
+    scores, labels, _ = rising_accuracy_batch(seed, errors=(0.45, 0.3, 0.35, 0.2, 0.1, 0.25, 0.05, 0.15), n=300)
+    mask = (np.random.default_rng(seed + 10).random(scores.shape) > 0.2).astype(np.float32)
+    perm = np.random.default_rng(seed).permutation(8)
+    got = np.asarray(adaboost.alphas_by_rule(scores, labels, mask, rule))
+    permuted = np.asarray(adaboost.alphas_by_rule(scores[perm], labels, mask[perm], rule))
+    np.testing.assert_allclose(permuted, got[perm], rtol=1e-5, atol=1e-6)
+    assert np.count_nonzero(got) >= 2
+    sequential = np.asarray(alphas_jit(scores, labels, mask))
+    assert not np.allclose(np.asarray(alphas_jit(scores[perm], labels, mask[perm])), sequential[perm])
+
+
+def test_greedy_stops_once_the_weighted_error_reaches_zero():
+    scores, labels, mask = rising_accuracy_batch(2)
+    scores[3] = np.abs(scores[3]) * labels  # step 3 separates the batch
+    got = np.asarray(adaboost.greedy_alphas(scores, labels, mask))
+    np.testing.assert_allclose(got[3], 0.5 * math.log((1 - 1e-6) / 1e-6), rtol=1e-4)
+    assert np.all(np.delete(got, 3) == 0), got
+    # and no step better than chance: no weight at all
+    coin = np.where(np.arange(scores.shape[1]) % 2 == 0, 1.0, -1.0).astype(np.float32)
+    np.testing.assert_array_equal(adaboost.greedy_alphas(np.tile(coin, (6, 1)), np.ones_like(coin),
+                                                         np.ones((6, coin.size), np.float32)), np.zeros(6))
+
+
+def test_sequential_rule_by_name_is_adaboost_alphas_bitwise():
+    scores, labels, mask = random_batch(4)
+    np.testing.assert_array_equal(adaboost.alphas_by_rule(scores, labels, mask, "sequential"),
+                                  adaboost.adaboost_alphas(scores, labels, mask))
+    with pytest.raises(ValueError, match="unknown alpha rule 'vote'"):
+        adaboost.alphas_by_rule(scores, labels, mask, "vote")
