@@ -27,8 +27,9 @@ accuracy, sets the weights. Two rules do not depend on that order:
   among the positions identical to it: the same predictions on the same real steps) and reweights
   the windows as above; it stops once the chosen error reaches 0 (after giving it the clipped
   alpha) or no position beats chance, and after at most W rounds. Between positions that differ but
-  have exactly the same weighted error, the one of larger mean margin `y h` over its real steps is
-  taken, so that the choice does not depend on the order either.
+  have the same weighted error (to `TIE`: float32 sums of the same weights differ in rounding), the
+  one of larger mean margin `y h` over its real steps is taken, so that the choice does not depend
+  on the order either.
 """
 
 from __future__ import annotations
@@ -38,6 +39,7 @@ import jax.numpy as jnp
 
 EPS_CLIP = 1e-6
 ALPHA_RULES = ("sequential", "independent", "greedy")
+TIE = 1e-6  # weighted errors this close are a tie in the greedy rule
 
 
 def _alpha_of(h_t, m_t, weights, labels):
@@ -118,7 +120,7 @@ def greedy_alphas(scores: jax.Array, labels: jax.Array, mask: jax.Array) -> jax.
         wm = weights * mask
         eps = jnp.sum(wm * wrong, axis=1) / jnp.maximum(jnp.sum(wm, axis=1), 1e-12)
         eps = jnp.where(real, eps, jnp.inf)
-        best = jnp.argmax(jnp.where(eps == jnp.min(eps), margin, -jnp.inf))  # least error, then widest margin
+        best = jnp.argmax(jnp.where(eps <= jnp.min(eps) + TIE, margin, -jnp.inf))  # least error, then widest margin
         e = jnp.clip(eps[best], EPS_CLIP, 1.0 - EPS_CLIP)
         alpha = jnp.maximum(0.0, 0.5 * jnp.log((1.0 - e) / e))
         alpha = jnp.where(stopped | ~real[best], 0.0, alpha)

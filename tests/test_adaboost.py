@@ -254,7 +254,7 @@ def np_greedy(scores, labels, mask, clip=1e-6):
         eps = np.array([np.sum(w * mask[t] * (pred[t] != labels)) / np.sum(w * mask[t]) if real[t] else np.inf
                         for t in range(w_steps)])
         margin = (scores * labels * mask).sum(1) / np.maximum(mask.sum(1), 1.0)
-        best = max(np.flatnonzero(eps == eps.min()), key=lambda t: margin[t])  # ties: the widest margin
+        best = max(np.flatnonzero(eps <= eps.min() + 1e-6), key=lambda t: margin[t])  # ties: the widest margin
         if not real[best]:
             break
         e = min(max(eps[best], clip), 1 - clip)
@@ -367,3 +367,21 @@ def test_sequential_rule_by_name_is_adaboost_alphas_bitwise():
                                   adaboost.adaboost_alphas(scores, labels, mask))
     with pytest.raises(ValueError, match="unknown alpha rule 'vote'"):
         adaboost.alphas_by_rule(scores, labels, mask, "vote")
+
+
+def test_greedy_breaks_ties_between_different_steps_by_margin_not_order():
+    """Two steps with the same number of mistakes on different windows: which goes first (and so
+    their weights) follows the wider margin, whichever comes first in the window."""
+    n = 100
+    labels = np.where(np.arange(n) % 2 == 0, 1.0, -1.0).astype(np.float32)
+    scores = np.tile(labels, (3, 1))
+    scores[0, :10] *= -1  # step 0 wrong on windows 0..9
+    scores[1, 10:20] *= -1  # step 1 wrong on windows 10..19, with a wider margin elsewhere
+    scores[1] *= 2.0
+    scores[2, :40] *= -1  # step 2 worse
+    mask = np.ones_like(scores)
+    got = np.asarray(adaboost.greedy_alphas(scores, labels, mask))
+    swapped = np.asarray(adaboost.greedy_alphas(scores[[1, 0, 2]], labels, mask))
+    np.testing.assert_allclose(swapped, got[[1, 0, 2]], rtol=1e-6)
+    assert got[0] > 0 and got[1] > 0 and abs(got[0] - got[1]) > 0.1  # which goes first matters
+    np.testing.assert_allclose(got, np_greedy(scores, labels, mask), rtol=1e-5)
