@@ -451,3 +451,30 @@ def test_orthogonal_matches_flax_initializer(shape, scale):
     small = min(shape)
     gram = ours.T @ ours if shape[0] >= shape[1] else ours @ ours.T
     np.testing.assert_allclose(gram, scale**2 * np.eye(small), atol=1e-5 * scale**2)
+
+
+@pytest.mark.parametrize("discrete", [True, False], ids=["discrete", "continuous"])
+def test_lstm_policy_without_prev_action_reads_the_state_alone(discrete):
+    """`prev_action=False`: no action input (w_x [O, 4H]); step and sequence give the same whatever
+    a_{t-1} is, and the same as an LSTM over s_t alone; with the input the outputs do move."""
+    policy = networks.make_policy("lstm", OBS, ACT, discrete, HID, prev_action=False)
+    params = spread(policy.init(jax.random.key(1)), 2)
+    assert params["torso"]["w_x"].shape == (OBS, 4 * HID)
+    obs, prev_action, reset = inputs(11, discrete)
+    other = random_actions(99, discrete, (T, B))
+    carry0 = policy.initial_carry(B)
+    base = policy.sequence(params, carry0, obs, prev_action, reset)
+    assert_tree_close(policy.sequence(params, carry0, obs, other, reset), base, rtol=0, atol=0)
+    _, step = policy.step(params, carry0, obs[1], take_t(prev_action, 1), reset[1])
+    _, step_other = policy.step(params, carry0, obs[1], take_t(other, 1), reset[1])
+    assert_tree_close(step, step_other, rtol=0, atol=0)
+    hidden, _, _ = np_lstm(params["torso"], np.asarray(obs), np.asarray(reset))
+    head = hidden @ np.asarray(params["head"]["kernel"], np.float64) + np.asarray(params["head"]["bias"])
+    np.testing.assert_allclose(base if discrete else base.mean, head, **TOL)
+    # the policy with the input, same torso weights for s_t: a_{t-1} changes its outputs
+    reading = networks.make_policy("lstm", OBS, ACT, discrete, HID)
+    w_x = jnp.concatenate([params["torso"]["w_x"], normal(5, (ACT, 4 * HID))], axis=0)
+    full = {**params, "torso": {**params["torso"], "w_x": w_x}}
+    moved = tree_max_diff(reading.sequence(full, carry0, obs, prev_action, reset),
+                          reading.sequence(full, carry0, obs, other, reset))
+    assert moved > 1e-3

@@ -217,3 +217,20 @@ def test_every_shipped_expert_loads_for_its_task(task):
     assert (meta["observation_size"], meta["action_size"]) == (env.observation_size, env.action_size)
     assert meta["trained_by"] == "trpo"
     assert (assets.expert_path(task) / "evaluation.json").exists()
+
+
+def test_lstm_policy_without_prev_action_round_trips(tmp_path):
+    """`prev_action=False` is written to policy.json and read back: the loaded policy has the
+    smaller input (w_x [O, 4H]) and restores bitwise; policies with the input write no such key."""
+    policy = networks.make_policy("lstm", 3, 2, False, 6, prev_action=False)
+    params = policy.init(jax.random.key(0))
+    stats = normalizer.init_stats(3)
+    spec = dict(kind="lstm", observation_size=3, action_size=2, discrete=False, hidden_size=6)
+    folder = policy_io.save_policy(tmp_path / "p", params, stats, task="t", **spec, prev_action=False)
+    loaded, params2, _, meta = policy_io.load_policy(folder)
+    assert meta["prev_action"] is False
+    bitwise_equal(params2, params)
+    assert params2["torso"]["w_x"].shape == (3, 24)
+    with_input = policy_io.save_policy(tmp_path / "q", *make("lstm-continuous")[1:3], task="t",
+                                       **CASES["lstm-continuous"])
+    assert "prev_action" not in policy_io.read_policy_meta(with_input)

@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from simile_jax import classifier, data, envs, expert, networks, normalizer, train
+from simile_jax import adaboost, classifier, data, envs, expert, networks, normalizer, rollout, train
 
 
 @pytest.fixture(scope="module")
@@ -132,6 +132,9 @@ def test_hyperparameters_are_traced_leaves(env, demos):
     (dict(fisher_fraction=0.0), "fisher_fraction"), (dict(fisher_fraction=1.5), "fisher_fraction"),
     (dict(classifier_window=3), "classifier_window"), (dict(classifier_window=20), "classifier_window"),
     (dict(classifier_window=-1), "classifier_window"),
+    (dict(fusion_alphas="vote"), "unknown fusion_alphas"), (dict(reward_timing="during"), "unknown reward_timing"),
+    (dict(policy="lstm", policy_prev_action=0), "policy_prev_action must be True or False"),
+    (dict(policy_prev_action=False), "changes only the LSTM policy"),
 ])
 def test_bad_configs_are_refused(env, demos, change, message):
     with pytest.raises(ValueError, match=message):
@@ -289,3 +292,41 @@ def test_join_chunks_fills_a_metric_an_older_checkpoint_lacks_with_nan():
     np.testing.assert_array_equal(joined["train"]["a"], [[1, 1, 1, 2, 2]] * 2)
     np.testing.assert_array_equal(joined["train"]["b"], [[np.nan] * 3 + [5, 5]] * 2)
     np.testing.assert_array_equal(joined["eval"]["r"], [[0, 1]] * 2)
+
+
+def test_reward_before_update_scores_with_the_classifier_as_it_was(env, demos):
+    """`reward_timing="before-update"`: the policy's reward is the learner's reward of the rollout's
+    windows under the classifier state the iteration started from (its params and its alphas), not
+    the updated one's. With `fusion_alphas` and `policy_prev_action` of the other readings too, to
+    see them reach the trainer: the new alphas are the independent rule's on the update's batch, and
+    the policy has no action input. One compiled iteration, run twice (the second from learned alphas)."""
+    config = small_config(**SIMILE, reward_timing="before-update", fusion_alphas="independent",
+                          policy_prev_action=False, classifier_lr=0.05)
+    trainer = train.make_trainer(config, env, demos)
+    step = jax.jit(trainer.iteration)
+    state, _ = step(jax.jit(trainer.init)(jax.random.key(3)))
+    new, metrics = step(state)
+    assert state.policy_params["torso"]["w_x"].shape == (env.observation_size, 4 * config.hidden_size)
+    # the reference, from the same keys as the iteration
+    net = networks.make_classifier("lstm", 4, 2, True, config.hidden_size)
+    learner = classifier.make_gail(net, config.rollout_length, config.classifier_lr, fusion="adaboost")
+    policy = networks.make_policy("lstm", 4, 2, True, config.hidden_size, prev_action=False)
+    _, key_rollout, key_expert, _ = jax.random.split(state.key, 4)
+    _, traj = rollout.rollout(env, policy, state.policy_params, state.obs_stats, state.rollout_state, key_rollout,
+                              config.rollout_length)
+    expert = trainer.expert
+    batch = train.policy_windows((traj.obs - expert.obs_mean) / expert.obs_std, traj.action, traj.reset,
+                                 config.rollout_length)
+    before = learner.reward(state.classifier_state, batch)
+    after = learner.reward(new.classifier_state, batch)
+    assert not np.allclose(np.asarray(state.classifier_state.alphas), 1.0)  # the second iteration's weights
+    np.testing.assert_allclose(float(metrics["reward_mean"]), float(jnp.mean(before)), rtol=1e-5)
+    assert abs(float(jnp.mean(after)) - float(jnp.mean(before))) > 1e-3 * abs(float(jnp.mean(before)))
+    expert_batch = classifier.sample_expert_windows(key_expert, expert.obs, expert.actions, expert.reset,
+                                                    config.rollout_length, config.num_envs)
+    h = [net.sequence(new.classifier_state.params, net.initial_carry(b.obs.shape[1]), b.obs, b.action, b.reset)
+         for b in (expert_batch, batch)]
+    labels = jnp.concatenate([jnp.ones(h[0].shape[1]), -jnp.ones(h[1].shape[1])])
+    mask = jnp.ones((h[0].shape[0], 2 * h[0].shape[1]))
+    alphas = adaboost.independent_alphas(jnp.concatenate(h, axis=1), labels, mask)
+    np.testing.assert_allclose(np.asarray(new.classifier_state.alphas), np.asarray(alphas), rtol=1e-4, atol=1e-5)
