@@ -225,7 +225,10 @@ PI) # issue 38: the pilot of SIMILE's readings on MuJoCo at the protocol's batch
             | grep --line-buffered -v "Failed to import" | while IFS= read -r line; do echo "$(date +%T) $line"; done \
             > "/tmp/pilot_$name.log"
           mkdir -p "$dir"; cp "/tmp/pilot_$name.log" "$dir/train_$(date +%H%M%S).log"
-          tar -cf "$OUT/pilot_$name.tar" -C /tmp/pilot "$name" ) &
+          # the latest checkpoint step alone (a resume reads only that one): half the size
+          older=$(ls "$dir/checkpoints" 2>/dev/null | grep -E '^[0-9]+$' | sort -n | head -n -1)
+          tar -cf "$OUT/pilot_$name.tar" -C /tmp/pilot $(for s in $older; do echo "--exclude=$name/checkpoints/$s"; done) \
+              "$name" ) &
         pids+=($!)
     done
     [ ${#pids[@]} -gt 0 ] && wait "${pids[@]}"; kill $smi

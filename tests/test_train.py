@@ -297,20 +297,19 @@ def test_join_chunks_fills_a_metric_an_older_checkpoint_lacks_with_nan():
 def test_reward_before_update_scores_with_the_classifier_as_it_was(env, demos):
     """`reward_timing="before-update"`: the policy's reward is the learner's reward of the rollout's
     windows under the classifier state the iteration started from (its params and its alphas), not
-    the updated one's. With `fusion_alphas` and `policy_prev_action` of the other readings too, to
-    see them reach the trainer: the new alphas are the independent rule's on the update's batch, and
-    the policy has no action input. One compiled iteration, run twice (the second from learned alphas)."""
-    config = small_config(**SIMILE, reward_timing="before-update", fusion_alphas="independent",
-                          policy_prev_action=False, classifier_lr=0.05)
+    the updated one's. With `fusion_alphas="independent"` too, to see it reach the trainer: the new
+    alphas are that rule's on the update's batch. MLP networks (AdaBoost fuses an MLP's per-step
+    outputs alike), to compile fast; one compiled iteration, run twice (the second from learned alphas)."""
+    config = small_config(method="gail", fusion="adaboost", reward_timing="before-update", fusion_alphas="independent",
+                          classifier_lr=0.05)
     trainer = train.make_trainer(config, env, demos)
     step = jax.jit(trainer.iteration)
     state, _ = step(jax.jit(trainer.init)(jax.random.key(3)))
     new, metrics = step(state)
-    assert state.policy_params["torso"]["w_x"].shape == (env.observation_size, 4 * config.hidden_size)
     # the reference, from the same keys as the iteration
-    net = networks.make_classifier("lstm", 4, 2, True, config.hidden_size)
+    net = networks.make_classifier("mlp", 4, 2, True, config.hidden_size)
     learner = classifier.make_gail(net, config.rollout_length, config.classifier_lr, fusion="adaboost")
-    policy = networks.make_policy("lstm", 4, 2, True, config.hidden_size, prev_action=False)
+    policy = networks.make_policy("mlp", 4, 2, True, config.hidden_size)
     _, key_rollout, key_expert, _ = jax.random.split(state.key, 4)
     _, traj = rollout.rollout(env, policy, state.policy_params, state.obs_stats, state.rollout_state, key_rollout,
                               config.rollout_length)
@@ -330,3 +329,11 @@ def test_reward_before_update_scores_with_the_classifier_as_it_was(env, demos):
     mask = jnp.ones((h[0].shape[0], 2 * h[0].shape[1]))
     alphas = adaboost.independent_alphas(jnp.concatenate(h, axis=1), labels, mask)
     np.testing.assert_allclose(np.asarray(new.classifier_state.alphas), np.asarray(alphas), rtol=1e-4, atol=1e-5)
+
+
+def test_lstm_policy_without_prev_action_in_the_trainer(env, demos):
+    """`policy_prev_action=False` reaches the trainer's policy: its LSTM has no action input (shapes only)."""
+    for reads, rows in ((True, 4 + 2), (False, 4)):
+        config = small_config(method="gail", policy="lstm", policy_prev_action=reads)
+        state = jax.eval_shape(train.make_trainer(config, env, demos).init, jax.random.key(0))
+        assert state.policy_params["torso"]["w_x"].shape == (rows, 4 * config.hidden_size)
