@@ -394,12 +394,12 @@ def make_trainer(config: TrainConfig, env, demos=None, mesh: jax.sharding.Mesh |
         if cfg.reward_timing == "before-update":  # scored by the classifier as it was (GAIL's code)
             reward = learner.reward(state.classifier_state, policy_batch)
         classifier_state, metrics = learner.update(state.classifier_state, expert_batch, policy_batch)
-        if cfg.reward_timing == "after-update":  # scored by the classifier just updated on this batch
-            reward = learner.reward(classifier_state, policy_batch)
         if expert.held_out is not None:
             held_out = classifier.sample_expert_windows(jax.random.fold_in(key, 1), *expert.held_out, W,
                                                         min(HELD_OUT_WINDOWS, B * (T // W)))
             metrics["held_out_expert_accuracy"] = jnp.mean(learner.scores(classifier_state, held_out) > 0)
+        if cfg.reward_timing == "after-update":  # scored by the classifier just updated on this batch
+            reward = learner.reward(classifier_state, policy_batch)
         return classifier_state, steps_of(reward, T), metrics
 
     def iteration(state: TrainState, expert: ExpertData | None = None):
