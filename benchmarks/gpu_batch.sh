@@ -231,7 +231,7 @@ PI) # issue 38: the pilot of SIMILE's readings on MuJoCo at the protocol's batch
               "$name" ) &
         pids+=($!)
     done
-    [ ${#pids[@]} -gt 0 ] && wait "${pids[@]}"; kill $smi
+    [ ${#pids[@]} -gt 0 ] && wait "${pids[@]}"; kill $smi 2>/dev/null
     for method in "$@"; do name=${task}_${method//+/-}; echo "== $name"; tail -3 "/tmp/pilot_$name.log" 2>/dev/null; done
     ls -l "$OUT"
     ;;
