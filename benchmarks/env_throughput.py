@@ -9,16 +9,19 @@ last ~0.2 s, for short rollouts); the median per call is reported as
 limit, auto-reset and episode tracking included), stepped by ``envs.step_batch`` (on the CPU, in
 groups of ``Env.cpu_batch_chunk`` envs where the task has one; ``--cpu-batch-chunk auto none 16``
 gives a row for each setting); ``--raw`` also times the bare task step (``vmap`` of it, no wrappers,
-no groups) to show what the wrappers cost.
+no groups) to show what the wrappers cost. ``--backend mjx mujoco`` gives a row for each physics
+backend of the MuJoCo tasks (`simile_jax.envs.BACKENDS`; the mujoco backend has no groups).
 
 Examples:
     python benchmarks/env_throughput.py                               # all tasks, default sizes
     python benchmarks/env_throughput.py --tasks ant humanoid --batch-sizes 1024 4096 16384 65536
     python benchmarks/env_throughput.py --tasks cartpole --batch-sizes 1 4096 --steps 200 --raw
+    python benchmarks/env_throughput.py --tasks hopper --backend mjx mujoco --batch-sizes 64 1024
 
 Default batch sizes: classic 1 64 1024 4096, MJX 1 16 64. Results are written (after every
 measurement, so a cut-off run keeps what it did) to
-``benchmarks/results/env_throughput_<device>.json`` (``--append`` adds to the rows already there).
+``benchmarks/results/env_throughput_<device>.json`` (``_<backend>...`` added unless the backend is
+mjx alone; ``--append`` adds to the rows already there).
 """
 
 from __future__ import annotations
@@ -124,11 +127,14 @@ def main(argv=None):
     parser.add_argument("--cpu-batch-chunk", nargs="+", default=["auto"], type=chunk_setting,
                         help="Env.cpu_batch_chunk of the wrapped env: auto (the task's default), none, or N; "
                              "several give a row each")
+    parser.add_argument("--backend", nargs="+", default=["mjx"], choices=envs.BACKENDS,
+                        help="physics backends of the MuJoCo tasks; several give a row each (classic tasks: one row)")
     parser.add_argument("--out", default=None, help="default benchmarks/results/env_throughput_<device>.json")
     parser.add_argument("--append", action="store_true", help="keep the results already in --out")
     args = parser.parse_args(argv)
 
-    out = args.out or os.path.join("benchmarks", "results", f"env_throughput_{device_slug()}.json")
+    suffix = "" if args.backend == ["mjx"] else "_" + "_".join(args.backend)
+    out = args.out or os.path.join("benchmarks", "results", f"env_throughput_{device_slug()}{suffix}.json")
     dev = jax.devices()[0]
     print(f"device: {dev.platform} ({dev.device_kind}), jax {jax.__version__}; writing {out}", flush=True)
 
@@ -137,10 +143,11 @@ def main(argv=None):
         kind = "classic" if name in envs.CLASSIC_NAMES else "mjx"
         batches = sorted(args.batch_sizes or DEFAULT_BATCHES[kind])
         n_steps = args.steps if kind == "classic" or args.mjx_steps is None else args.mjx_steps
-        for chunk in args.cpu_batch_chunk:
-            plan.append((name, kind, batches, n_steps, "wrapped", chunk))
-        if args.raw:
-            plan.append((name, kind, batches, n_steps, "raw", None))
+        for backend in ([None] if kind == "classic" else args.backend):
+            for chunk in args.cpu_batch_chunk if backend in (None, "mjx") else ["auto"]:
+                plan.append((name, kind, batches, n_steps, "wrapped", chunk, backend))
+            if args.raw:
+                plan.append((name, kind, batches, n_steps, "raw", None, backend))
     total = sum(len(p[2]) for p in plan)
 
     results, done, t_start = [], 0, time.perf_counter()
@@ -151,8 +158,8 @@ def main(argv=None):
         results = previous["results"]
         commands = previous.get("earlier_commands", []) + [previous["command"]]
     config = {"steps": args.steps, "mjx_steps": args.mjx_steps, "repeats": args.repeats, "dtype": "float32"}
-    for name, kind, batches, n_steps, variant, chunk in plan:
-        env = envs.make(name, cpu_batch_chunk=chunk)
+    for name, kind, batches, n_steps, variant, chunk, backend in plan:
+        env = envs.make(name, cpu_batch_chunk=chunk, backend=backend)
         raw = variant == "raw"
         # one reset at the largest batch; smaller batches take a slice of it
         t0 = time.perf_counter()
@@ -166,10 +173,10 @@ def main(argv=None):
         for batch in batches:
             done += 1
             groups = f" chunk={env.cpu_batch_chunk}" if not raw and env.cpu_batch_chunk else ""
-            head = f"[{done}/{total}] {name:12s} {variant:7s} B={batch:<6d} T={n_steps}{groups}"
+            head = f"[{done}/{total}] {name:12s} {backend or '':6s} {variant:7s} B={batch:<6d} T={n_steps}{groups}"
             print(f"{head} ...", end="", flush=True)
-            row = {"task": name, "kind": kind, "variant": variant, "batch_size": batch, "steps": n_steps,
-                   "repeats": args.repeats, "cpu_batch_chunk": None if raw else env.cpu_batch_chunk,
+            row = {"task": name, "kind": kind, "backend": backend, "variant": variant, "batch_size": batch,
+                   "steps": n_steps, "repeats": args.repeats, "cpu_batch_chunk": None if raw else env.cpu_batch_chunk,
                    "reset_compile_s": round(reset_compile_s, 3), "reset_batch": batches[-1]}
             try:
                 if batch == batches[-1]:

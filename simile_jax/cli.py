@@ -119,6 +119,7 @@ def _build_parser() -> argparse.ArgumentParser:
     p.add_argument("--demos", default=None, help="demonstrations (default: the shipped ones)")
     p.add_argument("--out", default=None, help="write each method's results under this folder")
     p.add_argument("--overwrite", action="store_true")
+    _backend_option(p)
 
     p = sub.add_parser("expert", help="train an expert by TRPO on the true reward")
     p.add_argument("--env", required=True)
@@ -139,6 +140,7 @@ def _build_parser() -> argparse.ArgumentParser:
     p.add_argument("--max-kl", type=_positive_float, default=0.01, help="TRPO KL bound per iteration")
     _checkpoint_options(p)
     _devices_option(p)
+    _backend_option(p)
 
     p = sub.add_parser("eval", help="true return of a saved policy")
     p.add_argument("--policy", required=True)
@@ -150,6 +152,7 @@ def _build_parser() -> argparse.ArgumentParser:
                         "'{\"include_cfrc_ext_in_observation\": false}' for Ant-v5")
     p.add_argument("--seed", type=_non_negative_int, default=0)
     p.add_argument("--deterministic", action="store_true", help="take the mode, not a sample")
+    _backend_option(p)
 
     p = sub.add_parser("demos", help="sample expert demonstrations")
     p.add_argument("--env", required=True)
@@ -159,6 +162,7 @@ def _build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True)
     p.add_argument("--seed", type=_non_negative_int, default=0)
     p.add_argument("--overwrite", action="store_true")
+    _backend_option(p)
 
     p = sub.add_parser("train", help="imitate demonstrations with GAIL, IRL or BC")
     p.add_argument("--env", required=True)
@@ -190,6 +194,7 @@ def _build_parser() -> argparse.ArgumentParser:
     p.add_argument("--overwrite", action="store_true")
     _checkpoint_options(p)
     _devices_option(p)
+    _backend_option(p)
 
     p = sub.add_parser("reproduce", help="run the grid of Table 1 (tasks x methods x seeds) into one results folder")
     p.add_argument("--out", default="results", help="results folder; run again to resume where it stopped")
@@ -217,6 +222,11 @@ def _build_parser() -> argparse.ArgumentParser:
     p.add_argument("results", help="results folder of `simile-jax reproduce`")
     p.add_argument("--out", default=None, help="markdown file (default RESULTS/REPORT.md)")
     return parser
+
+
+def _backend_option(p) -> None:
+    p.add_argument("--backend", default=None, help="physics of a MuJoCo task: mjx (the default) or mujoco "
+                                                   "(MuJoCo's C library on the host; faster on the CPU; one device)")
 
 
 def _devices_option(p) -> None:
@@ -333,8 +343,9 @@ def cmd_expert(args) -> None:
         what = "an expert" if (out / "policy.json").exists() else "files"
         raise UsageError(f"{out} already holds {what}; choose another --out (or --resume an expert that stopped "
                          f"at --max-seconds)")
-    eval_env = envs.make(args.env)
-    train_env = envs.make(args.env, **({"episode_length": args.episode_length} if args.episode_length else {}))
+    eval_env = envs.make(args.env, backend=args.backend)
+    train_env = envs.make(args.env, backend=args.backend,
+                          **({"episode_length": args.episode_length} if args.episode_length else {}))
     defaults = methods.TASK_DEFAULTS[args.env]
     iterations = args.iterations or defaults.expert_iterations
     eval_every = args.eval_every or max(1, min(10, iterations))
@@ -360,7 +371,8 @@ def cmd_expert(args) -> None:
     rand_mean, rand_std = expert.random_score(eval_env, jax.random.key(args.seed + 2))
     evaluation = {"task": args.env, "episodes": args.eval_episodes, "return_mean": float(returns.mean()),
                   "return_std": float(returns.std()), "random_return_mean": rand_mean,
-                  "random_return_std": rand_std, "train_episode_length": train_env.episode_length,
+                  "random_return_std": rand_std, **_backend_entry(eval_env),
+                  "train_episode_length": train_env.episode_length,
                   "iterations": iterations_done, "iterations_planned": iterations, "num_envs": config.num_envs,
                   "rollout_length": config.rollout_length, "max_kl": args.max_kl,
                   "eval_curve": {"iterations": [eval_every * (i + 1) for i in range(iterations_done // eval_every)],
@@ -442,6 +454,12 @@ def evaluate_in_gymnasium(policy, params, obs_stats, meta: dict, env_id: str, ep
     return np.asarray(returns)
 
 
+def _backend_entry(env) -> dict:
+    from simile_jax import runner
+
+    return {} if env is None else runner.backend_entry(env)
+
+
 def cmd_eval(args) -> None:
     import jax
     import numpy as np
@@ -449,7 +467,10 @@ def cmd_eval(args) -> None:
     from simile_jax import envs, policy_io, rollout
 
     policy, params, stats, meta = policy_io.load_policy(args.policy)
+    env = None
     if args.env.startswith("gymnasium:"):
+        if args.backend is not None:
+            raise UsageError("--backend applies to our MuJoCo tasks, not to gymnasium:ENV_ID")
         env_id = args.env.split(":", 1)[1]
         returns = evaluate_in_gymnasium(policy, params, stats, meta, env_id, args.episodes, args.seed, args.max_steps,
                                         args.deterministic, args.gym_kwargs)
@@ -457,12 +478,12 @@ def cmd_eval(args) -> None:
         if args.gym_kwargs is not None:
             raise UsageError("--gym-kwargs applies to gymnasium:ENV_ID only")
         overrides = {"episode_length": args.max_steps} if args.max_steps else {}
-        env = envs.make(args.env, **overrides)
+        env = envs.make(args.env, backend=args.backend, **overrides)
         if meta["task"] != env.name:
             raise UsageError(f"{args.policy} holds a policy for {meta['task']!r}, not {args.env!r}")
         fn = jax.jit(lambda p, s, k: rollout.evaluate(env, policy, p, s, k, args.episodes, args.deterministic))
         returns = np.asarray(fn(params, stats, jax.random.key(args.seed)))
-    print(json.dumps({"policy": str(args.policy), "env": args.env, "episodes": args.episodes,
+    print(json.dumps({"policy": str(args.policy), "env": args.env, **_backend_entry(env), "episodes": args.episodes,
                       "return_mean": float(returns.mean()), "return_std": float(returns.std())}))
 
 
@@ -476,7 +497,7 @@ def cmd_demos(args) -> None:
         raise UsageError(f"--out {out} is a folder; name a file (such as {out / (args.env + '.npz')})")
     if out.exists() and not args.overwrite:
         raise UsageError(f"{out} exists; pass --overwrite to replace it or choose another --out")
-    env = envs.make(args.env)
+    env = envs.make(args.env, backend=args.backend)
     full = envs.full_env(env)  # a partially observed task's expert acts on the full state
     policy, params, stats, meta = policy_io.load_policy(args.expert, task=full.name)
     demos = expert.sample_demos(env, policy, params, stats, jax.random.key(args.seed), args.trajectories, args.seed,
@@ -496,7 +517,7 @@ def _adaboost_methods() -> list[str]:
 def cmd_train(args) -> None:
     from simile_jax import checkpoint, envs, methods, runner, train
 
-    env = envs.make(args.env)
+    env = envs.make(args.env, backend=args.backend)
     demos = _load_demos(args.demos, env)
     method = _method_name(args.method, args.simile)
     if method not in methods.METHOD_NAMES:
@@ -544,7 +565,7 @@ def cmd_train(args) -> None:
 def cmd_compare(args) -> None:
     from simile_jax import assets, envs, methods, report, runner, train
 
-    env = envs.make(args.env)
+    env = envs.make(args.env, backend=args.backend)
     demos = _load_demos(args.demos or assets.demos_path(args.env), env)
     chosen = args.methods or list(methods.TABLE1_METHODS)
     for m in chosen:

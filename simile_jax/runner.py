@@ -113,11 +113,18 @@ class NonFiniteError(RuntimeError):
     """The training state turned NaN or infinite; the run stopped before saving it."""
 
 
+def backend_entry(env) -> dict:
+    """``{"backend": name}`` for an env whose physics backend is not the default (`envs.BACKENDS`), else {}:
+    what run records (evaluation.json, checkpoints) add, so that those of MJX runs stay as they were."""
+    backend = envs.backend_of(env)
+    return {"backend": backend} if backend not in (None, envs.DEFAULT_BACKEND) else {}
+
+
 def run_info(config: train.TrainConfig, env, demos, seeds: int, seed: int, chunk_iterations: int) -> dict:
     """What a checkpoint must match to be resumed: the config, env, demos (sha256), seeds and chunking."""
     info = config_dict(config)
     info.update(env=env.name, episode_length=env.episode_length, seeds=seeds, seed=seed,
-                chunk_iterations=chunk_iterations)
+                chunk_iterations=chunk_iterations, **backend_entry(env))
     if demos is not None:
         h = hashlib.sha256()
         for a in (demos.obs, demos.actions, demos.lengths):
@@ -192,6 +199,9 @@ def run_training(config: train.TrainConfig, env, demos, seeds: int, seed: int = 
         raise ValueError(f"num_iterations ({config.num_iterations}) must be a multiple of eval_every * chunk_evals "
                          f"({chunk_iterations})")
     mesh = train.make_mesh(devices)
+    if envs.backend_of(env) == "mujoco" and mesh.devices.size > 1:
+        raise ValueError(f"the mujoco backend steps the physics on the host and cannot shard the env batch over "
+                         f"{mesh.devices.size} devices; pass --devices 1 (devices=1), or use the mjx backend")
     trainer = train.make_trainer(config, env, demos, mesh, held_out_demos)
     keys = jax.random.split(jax.random.key(seed), seeds)
     shardings = train.state_shardings(jax.eval_shape(jax.vmap(trainer.init), keys), mesh, env_axis=1)
@@ -493,7 +503,8 @@ def train_imitation(task: str, method: str, env, demos, seeds: int, out: Path | 
                "config": config_dict(config),
                # with checkpoint_envs False, every call after the first started fresh episodes
                "calls": metrics["calls"], "checkpoint_envs": checkpoint_envs,
-               "environment": environment_info(), "devices": int(train.make_mesh(devices).devices.size)}
+               "environment": environment_info(), "devices": int(train.make_mesh(devices).devices.size),
+               **backend_entry(env)}
     if shifts:
         summary["shifted"] = evaluate_shifted(task, config, state, shifts, seed=seed, log=log,
                                               expert_dir=demos.metadata.get("expert_dir"))

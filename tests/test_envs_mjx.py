@@ -1,7 +1,9 @@
-"""MJX (Brax) envs: batch-2 jit(vmap(reset/step)), wrappers over a Brax State, no retrace.
+"""MJX (Brax) envs: batch-2 jit(vmap(reset/step)), wrappers over a Brax State, no retrace; the
+``mujoco`` backend (MuJoCo's C library) against MJX on the same states and actions.
 
 MJX compiles slowly on CPU (15 s+ per function at XLA's default optimisation), so these tests are
-few, use batch 2 and 3 steps, and compile with XLA's cheapest CPU settings (`FAST_COMPILE`).
+few, use batch 2 and 3 steps, and compile with XLA's cheapest CPU settings (`FAST_COMPILE`); the
+``mujoco`` backend's check reuses the MJX programs of `test_jit_vmap_reset_step_batch2`.
 """
 
 import jax
@@ -10,6 +12,7 @@ import numpy as np
 import pytest
 
 from simile_jax import envs
+from simile_jax.envs import mujoco_c
 
 pytestmark = pytest.mark.mjx
 
@@ -27,6 +30,51 @@ SIZES = {  # name: (observation_size, action_size) of Brax's tasks
     "humanoid": (244, 17),
     "walker2d": (17, 6),
 }
+
+
+# The mujoco backend against MJX (float64 C library vs float32 XLA, the same model): one env step from
+# the same state and action agrees to |diff| <= ONE_STEP_TOL * max(1, |mjx|) in the observation, the
+# reward and the final observation (measured: ~1e-6 relative for hopper and humanoid, up to ~1e-5 for
+# walker2d, halfcheetah and ant; a contact that begins in one and not the other moves a velocity
+# further, ~1e-2, in a few percent of ant's steps, none in these). Three steps run apart from the same
+# reset agree to FREE_RUN_TOL.
+ONE_STEP_TOL = 1e-4
+FREE_RUN_TOL = 1e-3
+
+
+def _as_mujoco(state):
+    """An MJX env state with its Brax pipeline state cut down to the mujoco backend's `PhysicsState`."""
+    p = state.core.pipeline_state
+    physics = mujoco_c.PhysicsState(q=p.q, qd=p.qd, x=p.x, xd=p.xd, qacc_warmstart=p.qacc_warmstart)
+    return state.replace(core=state.core.replace(pipeline_state=physics))
+
+
+def _close(actual, expected, tol, what):
+    actual, expected = np.asarray(actual), np.asarray(expected)
+    bound = tol * np.maximum(1.0, np.abs(expected))
+    assert np.all(np.abs(actual - expected) <= bound), f"{what}: max |diff| {np.abs(actual - expected).max():.3g}"
+
+
+def _check_mujoco_backend(name, keys, actions, mjx_states):
+    """The mujoco backend's reset and steps against MJX's (`mjx_states`: reset, then one per action)."""
+    env = envs.make(name, episode_length=2, backend="mujoco")
+    assert env.cpu_batch_chunk is None and envs.backend_of(env) == "mujoco"
+    reset = jax.jit(jax.vmap(env.reset), compiler_options=FAST_COMPILE)
+    vstep = jax.jit(jax.vmap(env.step), compiler_options=FAST_COMPILE)
+    state = reset(keys)
+    assert jax.tree.structure(state) == jax.tree.structure(_as_mujoco(mjx_states[0]))
+    np.testing.assert_allclose(state.obs, mjx_states[0].obs, rtol=1e-6, atol=1e-7)  # Brax's reset noise, in JAX
+    free = state
+    for t, action in enumerate(actions):
+        want = mjx_states[t + 1]
+        got = vstep(_as_mujoco(mjx_states[t]), action)
+        for field in ("obs", "final_obs", "reward"):
+            _close(getattr(got, field), getattr(want, field), ONE_STEP_TOL, f"{name} step {t} {field}")
+        for field in ("done", "truncation", "step_count", "last_length"):
+            np.testing.assert_array_equal(getattr(got, field), getattr(want, field))
+        free = vstep(free, action)
+        _close(free.final_obs, want.final_obs, FREE_RUN_TOL, f"{name} free-running step {t}")
+        np.testing.assert_array_equal(free.done, want.done)
 
 
 def _finite(tree):  # in numpy: eager jnp ops would compile a kernel for each of MJX's many shapes
@@ -75,6 +123,7 @@ def test_jit_vmap_reset_step_batch2(name):
     np.testing.assert_array_equal(s2.obs, s2.core.obs)
     assert not np.allclose(s2.obs, s2.final_obs)
     assert np.all(np.asarray(s3.step_count) == 1 - np.asarray(s3.done))
+    _check_mujoco_backend(name, jax.random.split(jax.random.PRNGKey(0), 2), actions, [state, s1, s2, s3])
 
 
 def test_mjx_overrides_pass_through_and_errors_list_valid_ones():
@@ -85,8 +134,10 @@ def test_mjx_overrides_pass_through_and_errors_list_valid_ones():
         envs.make("hopper", torso_mass=2.0)
     msg = str(err.value)
     assert "'torso_mass'" in msg and "ctrl_cost_weight" in msg and "episode_length" in msg
-    with pytest.raises(ValueError, match="rejected"):
-        envs.make("walker2d", backend="no-such-backend")
+    with pytest.raises(ValueError, match="unknown backend 'positional'.*valid backends: mjx, mujoco"):
+        envs.make("walker2d", backend="positional")  # Brax's own pipelines are not offered
+    with pytest.raises(ValueError, match="classic control task.*leave backend out"):
+        envs.make("cartpole", backend="mjx")
 
 
 @pytest.mark.parametrize("name, scale", [("hopper", 1.5), ("walker2d", 0.75)])

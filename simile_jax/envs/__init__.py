@@ -9,6 +9,10 @@ Partially observed variants (`PO_NAMES`: ``cartpole-po``, ``acrobot-po``, ``moun
 ``hopper-po``, ``walker2d-po``) hide the velocities and keep the dynamics (`PO_KEEP`,
 `base.PartialObservation`); `full_env` gives the fully observed env with the same dynamics.
 
+The MuJoCo tasks have two physics backends (`BACKENDS`, ``make(name, backend=...)``): ``"mjx"``
+(the default: MJX, in XLA, on any device) and ``"mujoco"`` (MuJoCo's C library on the host, called
+from the jitted program; several times faster on the CPU; `mujoco_c`, docs/tasks.md).
+
 Every env from `make` has a time limit, auto-reset and episode tracking (see `EnvState`). Classic
 tasks default to ``episode_length=200`` (the paper used Gym v0 limits), MJX tasks to 1000. Brax is
 imported only when an MJX task is made; gymnasium only when `to_gymnasium` is called.
@@ -21,8 +25,9 @@ from typing import Any
 from simile_jax.envs import classic
 from simile_jax.envs.base import Env, EnvState, PartialObservation, Task, step_batch
 
-__all__ = ["NAMES", "CLASSIC_NAMES", "MJX_NAMES", "PO_NAMES", "PO_KEEP", "CPU_BATCH_CHUNK", "make", "full_env",
-           "override_names", "step_batch", "Env", "EnvState", "PartialObservation", "Task", "to_gymnasium"]
+__all__ = ["NAMES", "CLASSIC_NAMES", "MJX_NAMES", "BACKENDS", "PO_NAMES", "PO_KEEP", "CPU_BATCH_CHUNK", "make",
+           "backend_of", "full_env", "override_names", "step_batch", "Env", "EnvState", "PartialObservation", "Task",
+           "to_gymnasium"]
 
 CLASSIC_NAMES = ("cartpole", "acrobot", "mountaincar")
 MJX_NAMES = ("ant", "halfcheetah", "hopper", "humanoid", "walker2d")
@@ -36,6 +41,10 @@ NAMES = CLASSIC_NAMES + MJX_NAMES  # the fully observed tasks
 PO_KEEP = {"cartpole": (0, 2), "acrobot": (0, 1, 2, 3), "mountaincar": (0,)}
 PO_NAMES = ("cartpole-po", "acrobot-po", "mountaincar-po", "hopper-po", "walker2d-po")
 PO_SUFFIX = "-po"
+
+# physics backends of the MuJoCo tasks: MJX (Brax's "mjx" pipeline) and MuJoCo's C library (`mujoco_c`)
+BACKENDS = ("mjx", "mujoco")
+DEFAULT_BACKEND = "mjx"
 
 DEFAULT_EPISODE_LENGTH = {**{n: 200 for n in CLASSIC_NAMES}, **{n: 1000 for n in MJX_NAMES}}
 
@@ -57,7 +66,7 @@ def override_names(name: str) -> tuple[str, ...]:
     return ("episode_length",) + mjx.override_names(name)
 
 
-def make(name: str, cpu_batch_chunk: int | None | str = _AUTO, **overrides: Any) -> Env:
+def make(name: str, cpu_batch_chunk: int | None | str = _AUTO, backend: str | None = None, **overrides: Any) -> Env:
     """Makes task ``name`` wrapped with time limit, auto-reset and episode tracking.
 
     Args:
@@ -66,18 +75,27 @@ def make(name: str, cpu_batch_chunk: int | None | str = _AUTO, **overrides: Any)
       **overrides: ``episode_length`` (int, steps; default 200 classic, 1000 MJX); classic tasks:
         physical constants (fields of `classic.CartPole`, `classic.Acrobot`, `classic.MountainCar`,
         e.g. ``masspole=0.2``, ``link_mass_2=2.0``); MJX tasks: any keyword Brax's env constructor
-        accepts (e.g. ``ctrl_cost_weight``, ``n_frames``; ``backend`` defaults to ``"mjx"``) and
-        our ``torso_mass_scale`` (float > 0: the torso body's mass times this, e.g. 1.5 or 0.75).
+        accepts (e.g. ``ctrl_cost_weight``, ``n_frames``) and our ``torso_mass_scale`` (float > 0:
+        the torso body's mass times this, e.g. 1.5 or 0.75).
+      backend: MuJoCo tasks only: ``"mjx"`` (None: the default) or ``"mujoco"`` (MuJoCo's C library
+        steps the physics on the host; same model, observations, rewards, terminations and reset
+        noise; one device only). Classic tasks take None only.
       cpu_batch_chunk: `Env.cpu_batch_chunk`, how many envs `step_batch` steps at once on the
         CPU (None: all); ``"auto"`` (the default): the task's entry of `CPU_BATCH_CHUNK` (None if it
-        has none).
+        has none; None for the ``mujoco`` backend, which steps the whole batch in one call).
         It changes no result beyond rounding and nothing at all off the CPU.
 
     Raises:
-      ValueError: unknown name or override (the message lists the valid ones), or a value the
-        task rejects.
+      ValueError: unknown name, override or backend (the message lists the valid ones), a backend
+        for a classic task, or a value the task rejects.
     """
     base = _base_name(name)
+    if base in CLASSIC_NAMES and backend is not None:
+        raise ValueError(f"{name!r} is a classic control task in pure JAX, with no physics backend to choose; "
+                         f"leave backend out (it applies to {', '.join(MJX_NAMES)})")
+    backend = DEFAULT_BACKEND if backend is None else backend
+    if backend not in BACKENDS:
+        raise ValueError(f"unknown backend {backend!r} for {name!r}; valid backends: {', '.join(BACKENDS)}")
     valid = override_names(name)
     unknown = [k for k in overrides if k not in valid]
     if unknown:
@@ -92,15 +110,21 @@ def make(name: str, cpu_batch_chunk: int | None | str = _AUTO, **overrides: Any)
         task = classic.CLASSIC_TASKS[base](**overrides)
         keep = PO_KEEP[base] if name in PO_NAMES else None
     else:
-        from simile_jax.envs import mjx
+        from simile_jax.envs import mjx, mujoco_c
 
-        task = mjx.make_task(base, **overrides)
+        task = (mjx.make_task if backend == "mjx" else mujoco_c.make_task)(base, **overrides)
         keep = mjx.position_indices(task) if name in PO_NAMES else None
     if keep is not None:
         task = PartialObservation(task, keep, name)
     if cpu_batch_chunk == _AUTO:
-        cpu_batch_chunk = CPU_BATCH_CHUNK.get(base)
+        cpu_batch_chunk = CPU_BATCH_CHUNK.get(base) if backend == "mjx" else None
     return Env(task, episode_length, cpu_batch_chunk)
+
+
+def backend_of(env: Env) -> str | None:
+    """The physics backend of ``env`` (`BACKENDS`), or None for a classic task."""
+    task = env.task.task if isinstance(env.task, PartialObservation) else env.task
+    return getattr(task, "backend", None)
 
 
 def full_env(env: Env) -> Env:

@@ -94,13 +94,14 @@ def _brax_env_class(name: str):
 
 
 def _constructor_params(cls) -> tuple[str, ...]:
-    """Keyword arguments Brax's env class accepts: its own and those of ``PipelineEnv.__init__``."""
+    """Keyword arguments Brax's env class accepts: its own and those of ``PipelineEnv.__init__``, less
+    ``backend`` (always ``"mjx"``; `simile_jax.envs.make`'s own ``backend`` picks the physics)."""
     from brax.envs.base import PipelineEnv
 
     names: list[str] = []
     for fn in (cls.__init__, PipelineEnv.__init__):
         for p in inspect.signature(fn).parameters.values():
-            if p.kind in (p.VAR_KEYWORD, p.VAR_POSITIONAL) or p.name in ("self", "sys"):
+            if p.kind in (p.VAR_KEYWORD, p.VAR_POSITIONAL) or p.name in ("self", "sys", "backend"):
                 continue
             if p.name not in names:
                 names.append(p.name)
@@ -140,7 +141,8 @@ class MJXTask:
 
     Attributes:
       name: our task name.
-      brax_env: the Brax ``PipelineEnv`` (``backend="mjx"`` unless overridden).
+      brax_env: the Brax ``PipelineEnv`` (Brax's ``backend="mjx"``).
+      backend: ``"mjx"`` (`simile_jax.envs.mujoco_c` makes ``"mujoco"`` ones).
       discrete: False.
       action_size: actuator count.
       observation_size: length of Brax's observation (found by abstract evaluation of ``reset`` on
@@ -148,6 +150,7 @@ class MJXTask:
     """
 
     discrete = False
+    backend = "mjx"
 
     def __init__(self, name: str, brax_env):
         self.name = name
