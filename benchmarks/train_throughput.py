@@ -14,6 +14,9 @@ figure at the same batch.
 devices, as `simile-jax train` does; results to ..._devicesN.json); without it, the plain
 unsharded program. `--devices 1` against no option measures the sharded path's overhead on one
 device.
+
+`--backend mjx mujoco` gives a row for each physics backend of a MuJoCo task (`envs.BACKENDS`;
+the mujoco backend has no CPU groups); results to ..._<backends>.json unless it is mjx alone.
 """
 
 from __future__ import annotations
@@ -109,20 +112,25 @@ def main():
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--cpu-batch-chunk", nargs="+", default=["auto"], type=chunk_setting,
                         help="Env.cpu_batch_chunk: auto (the task's default), none, or N; several give rows each")
+    parser.add_argument("--backend", nargs="+", default=["mjx"], choices=envs.BACKENDS,
+                        help="physics backends of the MuJoCo tasks, a row each (classic tasks: one row)")
     parser.add_argument("--out", default=None)
     parser.add_argument("--devices", type=int, default=None,
                         help="shard the env batch over the first N devices (default: the unsharded program)")
     args = parser.parse_args()
     sharded = "" if args.devices is None else f"_devices{args.devices}"  # keeps the unsharded figures' file
-    out = args.out or f"benchmarks/results/train_throughput_{device_slug()}{sharded}.json"
+    backends = "" if args.backend == ["mjx"] else "_" + "_".join(args.backend)
+    out = args.out or f"benchmarks/results/train_throughput_{device_slug()}{sharded}{backends}.json"
     results = []
     if args.append and os.path.exists(out):
         with open(out) as f:
             results = json.load(f)["results"]
     for task in args.tasks:
         demos = None  # sampled once per task (their content does not change the cost)
-        for chunk in args.cpu_batch_chunk:
-            env = envs.make(task, cpu_batch_chunk=chunk)
+        settings = [(b, c) for b in ([None] if task in envs.CLASSIC_NAMES else args.backend)
+                    for c in (args.cpu_batch_chunk if b in (None, "mjx") else ["auto"])]
+        for backend, chunk in settings:
+            env = envs.make(task, cpu_batch_chunk=chunk, backend=backend)
             if demos is None:
                 demos = random_demos(env)
             for num_envs, method, unroll, fisher, cg_iters in itertools.product(
@@ -132,10 +140,12 @@ def main():
                 r = bench(env, demos, method, num_envs, args.rollout_length, args.iterations, args.repeats,
                           args.hidden_size, args.devices, unroll, fisher_fraction=fisher, cg_iters=cg_iters)
                 r["cpu_batch_chunk"] = env.cpu_batch_chunk
+                r["backend"] = backend
                 r["command"] = command_line()  # rows of one file may come from several processes (--append)
                 results.append(r)
-                print(f"{task:12s} {method:14s} B={num_envs:6d} T={args.rollout_length} H={args.hidden_size} "
-                      f"unroll={unroll} fisher={fisher:g} cg={cg_iters} chunk={env.cpu_batch_chunk}: "
+                print(f"{task:12s} {backend or '':6s} {method:14s} B={num_envs:6d} T={args.rollout_length} "
+                      f"H={args.hidden_size} unroll={unroll} fisher={fisher:g} cg={cg_iters} "
+                      f"chunk={env.cpu_batch_chunk}: "
                       f"{r['seconds_per_iteration'] * 1e3:9.1f} ms/iter  {r['env_steps_per_second']:12.0f} steps/s  "
                       f"compile {r['compile_seconds']:5.1f} s  peak {r['peak_memory_bytes']}", flush=True)
                 write_results(out, results)

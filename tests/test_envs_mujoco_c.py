@@ -1,0 +1,102 @@
+"""The ``mujoco`` backend (MuJoCo's C library under Brax's env code): episode statistics against MJX's,
+vmapped seeds, a checkpoint round trip, and the errors. Its step-by-step agreement with MJX is in
+`test_envs_mjx.py` (it reuses MJX's compiled programs there); nothing here compiles MJX.
+"""
+
+import types
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from simile_jax import checkpoint, cli, envs, runner, train
+
+FAST_COMPILE = {
+    "xla_backend_optimization_level": 0,
+    "xla_llvm_disable_expensive_passes": True,
+    "xla_cpu_use_fusion_emitters": False,
+}
+
+# MJX's hopper under uniformly random actions, 256 envs x 200 steps from jax.random.key(0): the episodes
+# that ended (benchmarks/results/mujoco_backend_check_cpu_hopper.json, "mjx"; mean, std, count).
+MJX_RANDOM_RETURN = (17.25, 14.95, 2413)
+MJX_RANDOM_LENGTH = (21.16, 12.94, 2413)
+
+
+def _random_episodes(env, num_envs, steps, key):
+    """Returns and lengths of the episodes that end within `steps` random-action steps (numpy)."""
+
+    def run(key):
+        key_reset, key_run = jax.random.split(key)
+        state = jax.vmap(env.reset)(jax.random.split(key_reset, num_envs))
+
+        def body(state, key_t):
+            state = jax.vmap(env.step)(state, jax.random.uniform(key_t, (num_envs, env.action_size), minval=-1,
+                                                                 maxval=1))
+            return state, (state.done, state.last_return, state.last_length)
+
+        return jax.lax.scan(body, state, jax.random.split(key_run, steps))[1]
+
+    done, ret, length = jax.device_get(jax.jit(run, compiler_options=FAST_COMPILE)(key))
+    return ret[done > 0], length[done > 0]
+
+
+def test_random_policy_episodes_match_mjx_in_distribution():
+    """Independent samples (another key than MJX's): the means of the episode return and length agree
+    within 3.5 standard errors of their difference (a test at about the 0.05% level for each)."""
+    env = envs.make("hopper", backend="mujoco")
+    ret, length = _random_episodes(env, 256, 200, jax.random.key(1))
+    for sample, (mean, std, n) in ((ret, MJX_RANDOM_RETURN), (length, MJX_RANDOM_LENGTH)):
+        assert sample.size > 1000
+        se = np.sqrt(sample.var(ddof=1) / sample.size + std**2 / n)
+        assert abs(sample.mean() - mean) < 3.5 * se, (sample.mean(), mean, se)
+        assert 0.8 < sample.std(ddof=1) / std < 1.25
+
+
+def test_vmapped_seeds_and_checkpoint_round_trip(tmp_path):
+    """[seeds, envs] batches go to the C library as one batch: the same numbers as each seed alone; an
+    env state saved by `checkpoint.Checkpoints` and restored steps on exactly as the original."""
+    env = envs.make("walker2d", backend="mujoco", episode_length=3)
+    seeds, batch = 2, 3
+    keys = jax.random.split(jax.random.PRNGKey(0), seeds * batch).reshape(seeds, batch, 2)
+    actions = jax.random.uniform(jax.random.key(1), (4, seeds, batch, env.action_size), minval=-1, maxval=1)
+
+    def rollout(state, actions):
+        def body(state, action):
+            state = jax.vmap(env.step)(state, action)
+            return state, state.obs
+
+        return jax.lax.scan(body, state, actions)
+
+    both = jax.jit(jax.vmap(lambda k, a: rollout(jax.vmap(env.reset)(k), a), in_axes=(0, 1)),
+                   compiler_options=FAST_COMPILE)
+    state, obs = both(keys, actions)
+    one = jax.jit(lambda k, a: rollout(jax.vmap(env.reset)(k), a), compiler_options=FAST_COMPILE)
+    for s in range(seeds):
+        _, obs_s = one(keys[s], actions[:, s])
+        np.testing.assert_array_equal(obs[s], obs_s)  # the C library's float64 steps do not see the batch
+    assert np.all(np.asarray(state.step_count) < 3)  # auto-resets happened (4 steps, limit 3)
+
+    with checkpoint.Checkpoints(tmp_path) as ckpt:
+        ckpt.save(4, state, {"m": {"x": np.zeros(1)}}, {"backend": "mujoco"})
+        _, restored, _, _ = ckpt.restore(jax.tree.map(jnp.zeros_like, state), {"backend": "mujoco"})
+    step = jax.jit(jax.vmap(jax.vmap(env.step)), compiler_options=FAST_COMPILE)
+    after, after_restored = step(state, actions[0]), step(restored, actions[0])
+    for a, b in zip(jax.tree.leaves(after), jax.tree.leaves(after_restored), strict=True):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_refusals(monkeypatch, capsys, tmp_path):
+    """Several devices, and a backend for a classic task on the command line, are refused in one line."""
+    env = envs.make("hopper", backend="mujoco")
+    assert runner.backend_entry(env) == {"backend": "mujoco"} and runner.backend_entry(envs.make("hopper")) == {}
+    assert "backend" not in envs.override_names("hopper")
+    # several devices: refused before anything is built (a stand-in mesh of two; the CPU here has one device)
+    monkeypatch.setattr(train, "make_mesh", lambda devices: types.SimpleNamespace(devices=np.zeros(2)))
+    config = train.TrainConfig(method="rl", num_envs=2, rollout_length=2, num_iterations=1, eval_every=1)
+    with pytest.raises(ValueError, match="mujoco backend .* cannot shard the env batch over 2 devices"):
+        runner.run_training(config, env, None, seeds=1, devices=2)
+    assert cli.main(["train", "--env", "cartpole", "--backend", "mujoco", "--method", "bc", "--demos", "x.npz",
+                     "--out", str(tmp_path / "o")]) == 2
+    assert "leave backend out" in capsys.readouterr().err
