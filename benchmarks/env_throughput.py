@@ -5,7 +5,9 @@ For each task and batch size B: ``jit(vmap(env.reset))`` once, then one jitted p
 the scan. Compile time (lower + compile) is measured separately; the rollout is run once to warm
 up, then ``--repeats`` timings with ``block_until_ready`` (each over enough back-to-back calls to
 last ~0.2 s, for short rollouts); the median per call is reported as
-``steps_per_s = B * steps / median_s``. The env is the one `simile_jax.envs.make` returns (time
+``steps_per_s = B * steps / median_s``; ``steps_per_cpu_s`` divides by the CPU seconds (all threads,
+the mean over the timed calls) instead: the cost, which other jobs on a shared CPU change far less.
+The env is the one `simile_jax.envs.make` returns (time
 limit, auto-reset and episode tracking included), stepped by ``envs.step_batch`` (on the CPU, in
 groups of ``Env.cpu_batch_chunk`` envs where the task has one; ``--cpu-batch-chunk auto none 16``
 gives a row for each setting); ``--raw`` also times the bare task step (``vmap`` of it, no wrappers,
@@ -101,7 +103,9 @@ def bench_one(env, state, batch, n_steps, repeats, raw):
             s, k, _ = compiled(s, k)
         carry[0], carry[1] = jax.block_until_ready((s, k))
 
+    cpu0 = time.process_time()
     med, times = median_seconds(run, repeats)
+    cpu_s = (time.process_time() - cpu0) / (repeats * n_inner)  # CPU seconds per call, all threads
     med, times = med / n_inner, [t / n_inner for t in times]
     return {
         "compile_s": round(compile_s, 3),
@@ -111,6 +115,8 @@ def bench_one(env, state, batch, n_steps, repeats, raw):
         "run_s_all": [round(t, 6) for t in times],
         "step_ms": round(1e3 * med / n_steps, 4),
         "steps_per_s": round(batch * n_steps / med, 1),
+        "cpu_s": round(cpu_s, 6),
+        "steps_per_cpu_s": round(batch * n_steps / cpu_s, 1),
         "finite": bool(jnp.isfinite(total)),
     }, carry[0]
 

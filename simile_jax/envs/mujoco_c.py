@@ -134,6 +134,11 @@ class CPhysics:
             self._batches[n] = b
         return self._batches[n]
 
+    def _shapes(self) -> list[tuple[int, ...]]:
+        """Shapes of one env's outputs of `run`."""
+        m, links = self.model, self.model.nbody - 1
+        return [(m.nq,), (m.nv,), (m.nv,), (links, 3), (links, 4), (links, 6), (links, 3)]
+
     def _normalize_quaternions(self, qpos) -> None:
         """Normalizes the joint quaternions of ``qpos [n, nq]`` in place, as MJX's ``forward`` does (MuJoCo's
         ``mj_forward`` normalizes a copy and leaves ``qpos`` as it was; ``mj_step`` normalizes it when it
@@ -158,6 +163,8 @@ class CPhysics:
         batch = np.shape(qpos)[:-1]
         n = int(np.prod(batch, dtype=np.int64))
         dtype = np.asarray(qpos).dtype
+        if n == 0:
+            return tuple(np.zeros(batch + s, dtype) for s in self._shapes())
         with self._lock:
             b = self._batch(n)
             b.state[:] = self._default  # time, act, applied forces, mocap, ...: the model's defaults
@@ -177,10 +184,7 @@ class CPhysics:
         """The same as `run`, called from JAX (traced arrays, one unbatched env; vmap batches it)."""
         from brax import base
 
-        links = self.model.nbody - 1
-        dtype = q.dtype
-        shapes = [(self.model.nq,), (self.model.nv,), (self.model.nv,), (links, 3), (links, 4), (links, 6), (links, 3)]
-        result = [jax.ShapeDtypeStruct(s, dtype) for s in shapes]
+        result = [jax.ShapeDtypeStruct(s, q.dtype) for s in self._shapes()]
         qpos, qvel, warm, xpos, xquat, cvel, root_com = jax.pure_callback(
             lambda *a: self.run(nstep, *a), result, q, qd, warm, ctrl, vmap_method="broadcast_all")
         x = base.Transform(pos=xpos, rot=xquat)
