@@ -80,7 +80,9 @@ def bench(env, demos, method: str, num_envs: int, rollout_length: int, iteration
     def once():
         state_box[0] = jax.block_until_ready(compiled(state_box[0], expert)[0])
 
+    cpu0 = time.process_time()
     seconds, samples = median_seconds(once, repeats)
+    cpu_per_iteration = (time.process_time() - cpu0) / (repeats * iterations)  # all threads
     per_iteration = seconds / iterations
     return {"task": env.name, "method": method, "num_envs": num_envs, "rollout_length": rollout_length,
             "hidden_size": hidden_size, "lstm_unroll": lstm_unroll, "fisher_fraction": config.fisher_fraction,
@@ -88,6 +90,7 @@ def bench(env, demos, method: str, num_envs: int, rollout_length: int, iteration
             "compile_seconds": compile_s,
             "seconds_per_iteration": per_iteration,
             "env_steps_per_second": num_envs * rollout_length / per_iteration,
+            "cpu_seconds_per_iteration": cpu_per_iteration,
             "samples_seconds": samples, "iterations_per_sample": iterations,
             "peak_memory_bytes": peak_memory_bytes(), "devices": devices}
 

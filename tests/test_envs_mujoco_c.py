@@ -20,8 +20,8 @@ FAST_COMPILE = {
 
 # MJX's hopper under uniformly random actions, 256 envs x 200 steps from jax.random.key(0): the episodes
 # that ended (benchmarks/results/mujoco_backend_check_cpu_hopper.json, "mjx"; mean, std, count).
-MJX_RANDOM_RETURN = (17.25, 14.95, 2413)
-MJX_RANDOM_LENGTH = (21.16, 12.94, 2413)
+MJX_RANDOM_RETURN = (17.206, 13.477, 2203)
+MJX_RANDOM_LENGTH = (21.357, 10.694, 2203)
 
 
 def _random_episodes(env, num_envs, steps, key):
