@@ -63,9 +63,12 @@ def _differences(a, b, path: str) -> list[str]:
     if isinstance(a, (tuple, list)) and isinstance(b, (tuple, list)) and len(a) == len(b):
         return [p for i, (x, y) in enumerate(zip(a, b, strict=True)) for p in _differences(x, y, f"{path}[{i}]")]
     try:
-        same = np.array_equal(np.asarray(a), np.asarray(b))
-    except (TypeError, ValueError):
-        same = a == b
+        same = np.array_equal(np.asarray(a), np.asarray(b), equal_nan=True)
+    except (TypeError, ValueError):  # not numbers: equal_nan cannot apply
+        try:
+            same = np.array_equal(np.asarray(a), np.asarray(b))
+        except (TypeError, ValueError):
+            same = a == b
     return [] if same else [path]
 
 
