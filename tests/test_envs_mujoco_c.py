@@ -97,6 +97,11 @@ def test_refusals(monkeypatch, capsys, tmp_path):
     config = train.TrainConfig(method="rl", num_envs=2, rollout_length=2, num_iterations=1, eval_every=1)
     with pytest.raises(ValueError, match="mujoco backend .* cannot shard the env batch over 2 devices"):
         runner.run_training(config, env, None, seeds=1, devices=2)
+    parser = cli._build_parser()
+    for argv in (["train", "--env", "hopper", "--method", "gail", "--demos", "d.npz", "--out", "o"],
+                 ["expert", "--env", "hopper", "--out", "o"], ["eval", "--policy", "p", "--env", "hopper"],
+                 ["demos", "--env", "hopper", "--expert", "e", "--trajectories", "2", "--out", "o"], ["compare"]):
+        assert parser.parse_args(argv).backend is None and parser.parse_args([*argv, "--backend", "mujoco"]).backend
     assert cli.main(["train", "--env", "cartpole", "--backend", "mujoco", "--method", "bc", "--demos", "x.npz",
                      "--out", str(tmp_path / "o")]) == 2
     assert "leave backend out" in capsys.readouterr().err
