@@ -256,6 +256,7 @@ def _build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default=None, help="write each method's results under this folder (default: none)")
     p.add_argument("--overwrite", action="store_true",
                    help="replace what --out holds (kept until the new results are written)")
+    _backend_option(p)
 
     p = command("expert", "train an expert by TRPO on the true reward")
     p.add_argument("--env", required=True, help=TASKS_HELP.format(tasks=tasks))
@@ -276,6 +277,7 @@ def _build_parser() -> argparse.ArgumentParser:
     p.add_argument("--max-kl", type=_positive_float, default=0.01, help="TRPO KL bound per iteration")
     _checkpoint_options(p)
     _devices_option(p)
+    _backend_option(p)
 
     p = command("eval", "true return of a saved policy")
     p.add_argument("--policy", required=True, help="a policy folder (policy.json), e.g. OUT/policies/seed_0")
@@ -290,6 +292,7 @@ def _build_parser() -> argparse.ArgumentParser:
                         "'{\"include_cfrc_ext_in_observation\": false}' for Ant-v5")
     p.add_argument("--seed", type=_non_negative_int, default=0, help="PRNG seed (and gymnasium's reset seeds)")
     p.add_argument("--deterministic", action="store_true", help="take the mode, not a sample")
+    _backend_option(p)
 
     p = command("demos", "sample expert demonstrations")
     p.add_argument("--env", required=True, help=TASKS_HELP.format(tasks=tasks))
@@ -299,6 +302,7 @@ def _build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="the demonstrations file to write (.npz, docs/demos-format.md)")
     p.add_argument("--seed", type=_non_negative_int, default=0, help="PRNG seed")
     p.add_argument("--overwrite", action="store_true", help="replace --out if it exists")
+    _backend_option(p)
 
     p = command("train", "imitate demonstrations with GAIL, IRL or BC")
     p.add_argument("--env", required=True, help=TASKS_HELP.format(tasks=tasks))
@@ -336,6 +340,7 @@ def _build_parser() -> argparse.ArgumentParser:
                    help="replace the run --out holds, as a whole (kept until the new run's first chunk is written)")
     _checkpoint_options(p)
     _devices_option(p)
+    _backend_option(p)
 
     p = command("reproduce", "run the grid of Table 1 (tasks x methods x seeds) into one results folder")
     p.add_argument("--out", default="results", help="results folder; run again to resume where it stopped")
@@ -363,6 +368,11 @@ def _build_parser() -> argparse.ArgumentParser:
     p.add_argument("results", help="results folder of `simile-jax reproduce`")
     p.add_argument("--out", default=None, help="markdown file (default RESULTS/REPORT.md)")
     return parser
+
+
+def _backend_option(p) -> None:
+    p.add_argument("--backend", default=None, help="physics of a MuJoCo task: mjx (the default) or mujoco "
+                                                   "(MuJoCo's C library on the host; faster on the CPU; one device)")
 
 
 def _devices_option(p) -> None:
@@ -479,8 +489,9 @@ def cmd_expert(args) -> None:
         what = "an expert" if (out / "policy.json").exists() else "files"
         raise UsageError(f"{out} already holds {what}; choose another --out (or --resume an expert that stopped "
                          f"at --max-seconds)")
-    eval_env = envs.make(args.env)
-    train_env = envs.make(args.env, **({"episode_length": args.episode_length} if args.episode_length else {}))
+    eval_env = envs.make(args.env, backend=args.backend)
+    train_env = envs.make(args.env, backend=args.backend,
+                          **({"episode_length": args.episode_length} if args.episode_length else {}))
     defaults = methods.TASK_DEFAULTS[args.env]
     iterations = args.iterations or defaults.expert_iterations
     eval_every = args.eval_every or max(1, min(10, iterations))
@@ -514,7 +525,8 @@ def cmd_expert(args) -> None:
     rand_mean, rand_std = expert.random_score(eval_env, jax.random.key(args.seed + 2))
     evaluation = {"task": args.env, "episodes": args.eval_episodes, "return_mean": float(returns.mean()),
                   "return_std": float(returns.std()), "random_return_mean": rand_mean,
-                  "random_return_std": rand_std, "train_episode_length": train_env.episode_length,
+                  "random_return_std": rand_std, **_backend_entry(eval_env),
+                  "train_episode_length": train_env.episode_length,
                   "iterations": iterations_done, "iterations_planned": iterations, "num_envs": config.num_envs,
                   "rollout_length": config.rollout_length, "max_kl": args.max_kl,
                   "eval_curve": {"iterations": [eval_every * (i + 1) for i in range(iterations_done // eval_every)],
@@ -597,6 +609,12 @@ def evaluate_in_gymnasium(policy, params, obs_stats, meta: dict, env_id: str, ep
     return np.asarray(returns)
 
 
+def _backend_entry(env) -> dict:
+    from simile_jax import runner
+
+    return {} if env is None else runner.backend_entry(env)
+
+
 def cmd_eval(args) -> None:
     import jax
     import numpy as np
@@ -604,7 +622,10 @@ def cmd_eval(args) -> None:
     from simile_jax import envs, policy_io, rollout
 
     policy, params, stats, meta = policy_io.load_policy(args.policy)
+    env = None
     if args.env.startswith("gymnasium:"):
+        if args.backend is not None:
+            raise UsageError("--backend applies to our MuJoCo tasks, not to gymnasium:ENV_ID")
         env_id = args.env.split(":", 1)[1]
         returns = evaluate_in_gymnasium(policy, params, stats, meta, env_id, args.episodes, args.seed, args.max_steps,
                                         args.deterministic, args.gym_kwargs)
@@ -612,12 +633,12 @@ def cmd_eval(args) -> None:
         if args.gym_kwargs is not None:
             raise UsageError("--gym-kwargs applies to gymnasium:ENV_ID only")
         overrides = {"episode_length": args.max_steps} if args.max_steps else {}
-        env = envs.make(args.env, **overrides)
+        env = envs.make(args.env, backend=args.backend, **overrides)
         if meta["task"] != env.name:
             raise UsageError(f"{args.policy} holds a policy for {meta['task']!r}, not {args.env!r}")
         fn = jax.jit(lambda p, s, k: rollout.evaluate(env, policy, p, s, k, args.episodes, args.deterministic))
         returns = np.asarray(fn(params, stats, jax.random.key(args.seed)))
-    print(json.dumps({"policy": str(args.policy), "env": args.env, "episodes": args.episodes,
+    print(json.dumps({"policy": str(args.policy), "env": args.env, **_backend_entry(env), "episodes": args.episodes,
                       "return_mean": float(returns.mean()), "return_std": float(returns.std())}))
 
 
@@ -632,7 +653,7 @@ def cmd_demos(args) -> None:
     if out.exists() and not args.overwrite:
         raise UsageError(f"{out} exists; pass --overwrite to replace it or choose another --out")
     runner.writable_folder(out.parent)  # before the sampling, which takes seconds to minutes
-    env = envs.make(args.env)
+    env = envs.make(args.env, backend=args.backend)
     full = envs.full_env(env)  # a partially observed task's expert acts on the full state
     policy, params, stats, meta = policy_io.load_policy(args.expert, task=full.name)
     demos = expert.sample_demos(env, policy, params, stats, jax.random.key(args.seed), args.trajectories, args.seed,
@@ -652,7 +673,7 @@ def _adaboost_methods() -> list[str]:
 def cmd_train(args) -> None:
     from simile_jax import checkpoint, envs, methods, runner, train
 
-    env = envs.make(args.env)
+    env = envs.make(args.env, backend=args.backend)
     demos = _load_demos(args.demos, env)
     method = _method_name(args.method, args.simile)
     if method not in methods.METHOD_NAMES:
@@ -732,7 +753,7 @@ class _writable:
 def cmd_compare(args) -> None:
     from simile_jax import assets, envs, methods, report, runner, train
 
-    env = envs.make(args.env)
+    env = envs.make(args.env, backend=args.backend)
     demos = _load_demos(args.demos or assets.demos_path(args.env), env)
     chosen = args.methods or list(methods.TABLE1_METHODS)
     for m in chosen:
