@@ -6,7 +6,6 @@ few, use batch 2 and 3 steps, and compile with XLA's cheapest CPU settings (`FAS
 ``mujoco`` backend's check reuses the MJX programs of `test_jit_vmap_reset_step_batch2`.
 """
 
-import functools
 
 import jax
 import jax.numpy as jnp
@@ -198,33 +197,19 @@ def test_hopper_po_jit_vmap_batch2_with_heavier_torso():
     assert np.all(np.asarray(states[2].done) == 1.0)
 
 
-def test_ant_starts_at_the_height_of_its_xml_body_and_stays_up_under_the_zero_action():
-    """Brax's ant.xml starts the torso at 0.55 (`init_qpos`), legs in the floor: under the zero action
-    some episodes end within 40 steps. Ours starts at 0.75 (its body's XML height, gymnasium's Ant-v5):
-    none does (`simile_jax.envs.mjx` docstring; `benchmarks/ant_start.py` measures the rates)."""
+def test_ant_starts_at_the_height_of_its_xml_body():
+    """Brax's ant.xml starts the torso at 0.55 (`init_qpos`), legs in the floor, and 14% of zero-action
+    episodes end within 60 steps; from ours, 0.75 (its body's XML height, gymnasium's Ant-v5), none do
+    (`benchmarks/ant_start.py`, `benchmarks/results/ant_start_cpu.json`: a rollout too slow to compile
+    for this suite)."""
     ours, brax_start = envs.make("ant"), envs.make("ant", start_height=0.55)
     assert float(ours.task.brax_env.sys.init_q[2]) == 0.75
     assert float(brax_start.task.brax_env.sys.init_q[2]) == pytest.approx(0.55)
+    np.testing.assert_array_equal(np.asarray(ours.task.brax_env.sys.init_q)[3:],
+                                  np.asarray(brax_start.task.brax_env.sys.init_q)[3:])  # only the height moves
     assert float(envs.make("ant", start_height=0.6).task.brax_env.sys.init_q[2]) == pytest.approx(0.6)
+    assert float(envs.make("humanoid", start_height=1.5).task.brax_env.sys.init_q[2]) == pytest.approx(1.5)
     with pytest.raises(ValueError, match="root joint is free"):
         envs.make("hopper", start_height=1.0)
     with pytest.raises(ValueError, match="finite number > 0"):
         envs.make("ant", start_height=-1.0)
-
-    brax_env = ours.task.brax_env  # its step does not read init_q: one program steps both starts
-    keys = jax.random.split(jax.random.PRNGKey(0), 64)
-
-    @functools.partial(jax.jit, compiler_options=FAST_COMPILE)
-    def ended_within(state):
-        def body(s, _):
-            s = jax.vmap(brax_env.step)(s, jnp.zeros((64, 8)))
-            return s, s.done
-        return jax.lax.scan(body, state, None, length=40)[1].max(axis=0)
-
-    reset = jax.jit(jax.vmap(brax_env.reset), compiler_options=FAST_COMPILE)
-    state = reset(keys)
-    z = np.asarray(state.pipeline_state.x.pos[:, 0, 2])
-    assert z.min() >= 0.65 - 1e-6 and z.max() <= 0.85 + 1e-6  # reset noise +-0.1
-    assert not np.asarray(ended_within(state)).any()
-    low = jax.jit(jax.vmap(brax_start.task.brax_env.reset), compiler_options=FAST_COMPILE)(keys)  # Brax's start
-    assert np.asarray(ended_within(low)).sum() >= 2
