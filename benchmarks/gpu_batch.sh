@@ -155,7 +155,7 @@ E)  # issue 5: a MuJoCo expert by TRPO: bash gpu_batch.sh E TASK SECONDS [ENVS] 
     # env states make them too large for $OUT).
     task=${2:-hopper}; seconds=${3:-400}; envs=${4:-4096}; rollout=${5:-20}; dir=/tmp/experts/$task; resume=
     mkdir -p /tmp/experts
-    if [ -d "$dir/checkpoints" ]; then resume=--resume; fi
+    if compgen -G "$dir/checkpoints/[0-9]*" > /dev/null; then resume=--resume; fi
     run $((seconds + 150)) python3 -m simile_jax.cli expert --env "$task" --out "$dir" --iterations 5000 \
         --num-envs "$envs" --rollout-length "$rollout" --eval-every 100 --checkpoint-every 1000 --max-kl 0.02 \
         --eval-episodes 50 --max-seconds "$seconds" $resume
@@ -175,7 +175,8 @@ EX) # issue 37: MuJoCo experts by TRPO, several at once on one GPU (one process 
     for task in "$@"; do
         dir=/tmp/experts/$task; resume=
         if [ -f ".gpu_state/expert_$task.tar" ] && [ ! -d "$dir" ]; then tar -xf ".gpu_state/expert_$task.tar" -C /tmp/experts; fi
-        if [ -d "$dir/checkpoints" ]; then resume=--resume; fi
+        if compgen -G "$dir/checkpoints/[0-9]*" > /dev/null; then resume=--resume
+        else rm -rf "$dir"; fi  # a warm machine keeps /tmp: a folder without a checkpoint holds only logs
         ( XLA_PYTHON_CLIENT_MEM_FRACTION=$(python3 -c "print(round(0.9/$n, 3))") timeout $((seconds + 170)) \
             python3 -m simile_jax.cli expert --env "$task" --out "$dir" --iterations 5000 --num-envs "$envs" \
             --rollout-length "$rollout" --eval-every 100 --checkpoint-every 1 --max-kl 0.02 --eval-episodes 50 \
