@@ -8,6 +8,8 @@
 set -u
 OUT=${OUT:-/tmp/out}
 mkdir -p "$OUT"
+# tars of runs that span device calls and sessions (EX, PI): tracked, so commit them after each call
+STATE=${STATE:-experiments/gpu_state}
 TT="python3 benchmarks/train_throughput.py --iterations 1 --repeats 2"
 # each output line stamped with the time it came (to see where a process's start-up goes)
 run() { local t=$1; shift; echo "$(date +%T) + $*"; timeout "$t" "$@" 2>&1 | grep --line-buffered -v "Failed to import\|^WARNING" \
@@ -166,15 +168,17 @@ EX) # issue 37: MuJoCo experts by TRPO, several at once on one GPU (one process 
     # leaves most of the GPU idle): bash gpu_batch.sh EX SECONDS TASK... [ENVS=4096 ROLLOUT=20 in the env]
     # Each trains toward 5,000 iterations and stops after the 100-iteration block that passes SECONDS
     # (compile included). Checkpoints leave the env states out (--checkpoint-without-envs), so they are
-    # small: $OUT/expert_TASK.tar holds the expert, its log and its checkpoints. A carried
-    # .gpu_state/expert_TASK.tar (a previous call's, copied there) is resumed from.
+    # small: $OUT/expert_TASK.tar holds the expert, its log and its latest checkpoint. A
+    # experiments/gpu_state/expert_TASK.tar (a previous call's, copied there) is resumed from: commit
+    # the tars there after each call, since a session's checkout does not outlive it (two sessions'
+    # partial experts were lost from the untracked .gpu_state/ of 2026-12-22).
     shift; seconds=$1; shift; envs=${ENVS:-4096}; rollout=${ROLLOUT:-20}; n=$#
     mkdir -p /tmp/experts
     nvidia-smi --query-gpu=utilization.gpu,memory.used --format=csv,noheader -l 10 > "$OUT/gpu_util.csv" 2>&1 &
     smi=$!; pids=()
     for task in "$@"; do
         dir=/tmp/experts/$task; resume=
-        if [ -f ".gpu_state/expert_$task.tar" ] && [ ! -d "$dir" ]; then tar -xf ".gpu_state/expert_$task.tar" -C /tmp/experts; fi
+        if [ -f "$STATE/expert_$task.tar" ] && [ ! -d "$dir" ]; then tar -xf "$STATE/expert_$task.tar" -C /tmp/experts; fi
         if compgen -G "$dir/checkpoints/[0-9]*" > /dev/null; then resume=--resume
         else rm -rf "$dir"; fi  # a warm machine keeps /tmp: a folder without a checkpoint holds only logs
         ( XLA_PYTHON_CLIENT_MEM_FRACTION=$(python3 -c "print(round(0.9/$n, 3))") timeout $((seconds + 170)) \
@@ -183,7 +187,9 @@ EX) # issue 37: MuJoCo experts by TRPO, several at once on one GPU (one process 
             --checkpoint-without-envs --max-seconds "$seconds" $resume 2>&1 | grep --line-buffered -v "Failed to import" \
             | while IFS= read -r line; do echo "$(date +%T) $line"; done > "/tmp/expert_$task.log"
           mkdir -p "$dir"; cp "/tmp/expert_$task.log" "$dir/expert_$(date +%H%M%S).log"
-          tar -cf "$OUT/expert_$task.tar" -C /tmp/experts "$task" ) &
+          older=$(ls "$dir/checkpoints" 2>/dev/null | grep -E '^[0-9]+$' | sort -n | head -n -1)
+          tar -cf "$OUT/expert_$task.tar" -C /tmp/experts $(for s in $older; do echo "--exclude=$task/checkpoints/$s"; done) \
+              "$task" ) &
         pids+=($!)
     done
     wait "${pids[@]}"; kill $smi; for task in "$@"; do echo "== $task"; tail -4 "/tmp/expert_$task.log"; done
@@ -199,8 +205,8 @@ PI) # issue 38: the pilot of SIMILE's readings on MuJoCo at the protocol's batch
     # left (its last checkpoint stays). Checkpoints leave the env states out (--checkpoint-without-envs).
     # $OUT/pilot_TASK_METHOD.tar ('+' as '-') holds the run's folder: its logs and checkpoints and, once
     # ITERS are done, evaluation.json, metrics.csv, the curve and the policies. At most 7 methods a call
-    # (8 files come back, gpu_util.csv the eighth). To go on in a later call, copy the tars into .gpu_state/
-    # of the working tree (untracked, so it travels): a run is unpacked from there, resumed from its last
+    # (8 files come back, gpu_util.csv the eighth). To go on in a later call, copy the tars into
+    # experiments/gpu_state/ and commit them: a run is unpacked from there, resumed from its last
     # checkpoint, and not run again once its evaluation.json exists (its tar comes back as it was).
     shift; seconds=$1; task=$2; shift 2; n=$#
     envs=${ENVS:-1024}; rollout=${ROLLOUT:-50}; iters=${ITERS:-200}; seeds=${SEEDS:-3}; every=${EVAL_EVERY:-20}
@@ -214,7 +220,7 @@ PI) # issue 38: the pilot of SIMILE's readings on MuJoCo at the protocol's batch
     smi=$!; pids=()
     for method in "$@"; do
         name=${task}_${method//+/-}; dir=/tmp/pilot/$name; resume=--overwrite
-        if [ -f ".gpu_state/pilot_$name.tar" ] && [ ! -d "$dir" ]; then tar -xf ".gpu_state/pilot_$name.tar" -C /tmp/pilot; fi
+        if [ -f "$STATE/pilot_$name.tar" ] && [ ! -d "$dir" ]; then tar -xf "$STATE/pilot_$name.tar" -C /tmp/pilot; fi
         if [ -f "$dir/evaluation.json" ]; then
             echo "== $name: finished earlier, not run"; tar -cf "$OUT/pilot_$name.tar" -C /tmp/pilot "$name"; continue
         fi
