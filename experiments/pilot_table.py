@@ -1,0 +1,122 @@
+"""The reading pilot's table (issue 38): one row per run folder of `simile-jax train`.
+
+    python experiments/pilot_table.py experiments/results/pilot_cpu --task halfcheetah [--plot curves.png]
+
+Per run: iterations done, the final evaluation (mean +- std over its episodes, and normalised by the
+demonstrations' expert score and the random policy's), the mean of the last three evaluations (a
+steadier figure than the last alone), the best evaluation, the first evaluated iteration at 90% of the expert,
+the policy's entropy at the end and, for AdaBoost runs, how many of the window's positions carry the
+policy's reward, `(sum w)^2 / sum w^2` of the per-step weights of the last checkpoint (W: all equal).
+Unfinished runs (no evaluation.json) are listed from their eval_curve.csv, marked as such.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+
+def _curve(run: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """`iteration [E]`, `return_mean [E]`, `return_std [E]` of seed 0 from eval_curve.csv."""
+    rows = [r for r in csv.DictReader((run / "eval_curve.csv").read_text().splitlines()) if r["seed"] == "0"]
+    its = np.array([int(r["iteration"]) for r in rows])
+    order = np.argsort(its)
+    mean = np.array([float(r["return_mean"]) for r in rows])[order]
+    std = np.array([float(r["return_std"]) for r in rows])[order]
+    return its[order], mean, std
+
+
+def _last_metric(run: Path, name: str) -> float | None:
+    path = run / "metrics.csv"
+    if not path.exists():
+        return None
+    rows = [r for r in csv.DictReader(path.read_text().splitlines()) if r["seed"] == "0"]
+    return float(rows[-1][name]) if rows and name in rows[-1] else None
+
+
+def _effective_positions(run: Path) -> float | None:
+    """`(sum w)^2 / sum w^2` of the last checkpoint's per-step reward weights (AdaBoost runs), else None."""
+    meta_files = sorted((run / "checkpoints").glob("*/run/metadata"), key=lambda p: int(p.parts[-3]))
+    if not meta_files or json.loads(meta_files[-1].read_text())["config"].get("fusion") != "adaboost":
+        return None
+    sys.path.insert(0, str(Path(__file__).parent))
+    from run_alphas import run_alphas  # restores the checkpoint: jax and orbax, so only when needed
+
+    weights = np.asarray(run_alphas(run)["step_weights"], np.float64)[0]
+    return float(weights.sum() ** 2 / (weights**2).sum())
+
+
+def row(run: Path, expert: float, random: float) -> dict:
+    its, mean, std = _curve(run)
+    norm = (mean - random) / (expert - random)
+    reached = its[norm >= 0.9]
+    return {"run": run.name, "done": (run / "evaluation.json").exists(), "iterations": int(its[-1]),
+            "final": (float(mean[-1]), float(std[-1])), "final_normalized": float(norm[-1]),
+            "last3_normalized": float(norm[-3:].mean()), "best_normalized": float(norm.max()),
+            "iterations_to_90": int(reached[0]) if len(reached) else -1,
+            "entropy": _last_metric(run, "entropy"), "effective_positions": _effective_positions(run)}
+
+
+def anchors(demos: Path) -> tuple[float, float]:
+    """(expert, random) scores from the demonstrations' metadata, as `simile-jax train` takes them."""
+    with np.load(demos, allow_pickle=False) as f:
+        meta = json.loads(bytes(f["metadata_json"]).decode())
+    return meta["expert_score_mean"], meta["random_score_mean"]
+
+
+def table(rows: list[dict]) -> str:
+    lines = ["| run | iterations | final return | normalised: final | last 3 | best | it. to 90% | entropy | "
+             "positions with reward |", "|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        eff = "-" if r["effective_positions"] is None else f"{r['effective_positions']:.1f}"
+        ent = "-" if r["entropy"] is None else f"{r['entropy']:.2f}"
+        its = f"{r['iterations']}" + ("" if r["done"] else " (running)")
+        lines.append(f"| {r['run']} | {its} | {r['final'][0]:.0f} +- {r['final'][1]:.0f} | "
+                     f"{r['final_normalized']:.3f} | {r['last3_normalized']:.3f} | {r['best_normalized']:.3f} | "
+                     f"{r['iterations_to_90']} | {ent} | {eff} |")
+    return "\n".join(lines)
+
+
+def plot(runs: list[Path], expert: float, random: float, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    for run in runs:
+        its, mean, _ = _curve(run)
+        ax.plot(its, (mean - random) / (expert - random), marker="o", ms=3, label=run.name)
+    ax.axhline(1.0, color="k", lw=0.8, ls="--", label="expert")
+    ax.axhline(0.0, color="grey", lw=0.8, ls=":", label="random")
+    ax.set_xlabel("iteration")
+    ax.set_ylabel("normalised return (eval, 16 episodes)")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("root", type=Path, help="folder of run folders")
+    parser.add_argument("--task", required=True, help="only runs of this task (folder names TASK_METHOD)")
+    parser.add_argument("--demos", type=Path, help="the runs' demonstrations (default: experiments/demos/TASK.npz)")
+    parser.add_argument("--plot", type=Path, help="write the normalised curves to this PNG")
+    args = parser.parse_args(argv)
+    runs = sorted(p for p in args.root.iterdir()
+                  if p.is_dir() and p.name.startswith(args.task + "_") and (p / "eval_curve.csv").exists())
+    expert, random = anchors(args.demos or Path(__file__).parent / "demos" / f"{args.task}.npz")
+    print(f"expert {expert:.1f}, random {random:.1f}")
+    print(table([row(r, expert, random) for r in runs]))
+    if args.plot:
+        plot(runs, expert, random, args.plot)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

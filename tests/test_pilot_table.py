@@ -1,0 +1,54 @@
+"""experiments/pilot_table.py: its numbers on a tiny hand-made run folder (no training, no jax)."""
+
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from experiments import pilot_table  # noqa: E402
+
+
+def _demos(path: Path, expert: float, random: float) -> Path:
+    meta = json.dumps({"expert_score_mean": expert, "random_score_mean": random}).encode()
+    np.savez(path, metadata_json=np.frombuffer(meta, np.uint8))
+    return path
+
+
+def _run(root: Path, name: str, curve: list[tuple[int, float, float]], entropy: float, done: bool) -> Path:
+    run = root / name
+    run.mkdir()
+    lines = ["seed,iteration,return_mean,return_std"] + [f"0,{i},{m},{s}" for i, m, s in curve]
+    lines += [f"1,{i},0,0" for i, _, _ in curve]  # seed 1 is not read
+    (run / "eval_curve.csv").write_text("\n".join(lines) + "\n")
+    (run / "metrics.csv").write_text(f"seed,iteration,entropy\n0,1,9.0\n0,2,{entropy}\n1,2,0.0\n")
+    if done:
+        (run / "evaluation.json").write_text("{}")
+    return run
+
+
+def test_row_by_hand(tmp_path):
+    # expert 100, random 0: normalised = return / 100; out of order rows are sorted by iteration
+    run = _run(tmp_path, "hopper_gail", [(20, 50.0, 5.0), (10, 10.0, 1.0), (30, 95.0, 3.0), (40, 80.0, 4.0)],
+               entropy=4.5, done=False)
+    r = pilot_table.row(run, expert=100.0, random=0.0)
+    assert r["iterations"] == 40 and not r["done"]
+    assert r["final"] == (80.0, 4.0) and r["final_normalized"] == 0.8
+    assert np.isclose(r["last3_normalized"], (0.5 + 0.95 + 0.8) / 3)
+    assert r["best_normalized"] == 0.95 and r["iterations_to_90"] == 30
+    assert r["entropy"] == 4.5 and r["effective_positions"] is None  # no checkpoints: not AdaBoost
+
+
+def test_main_prints_the_tasks_runs(tmp_path, capsys):
+    demos = _demos(tmp_path / "demos.npz", expert=200.0, random=-100.0)
+    root = tmp_path / "runs"
+    root.mkdir()
+    _run(root, "hopper_gail", [(10, 50.0, 2.0), (20, 80.0, 2.0)], entropy=3.0, done=True)
+    _run(root, "walker2d_gail", [(10, 0.0, 1.0)], entropy=3.0, done=True)  # another task: left out
+    assert pilot_table.main([str(root), "--task", "hopper", "--demos", str(demos)]) == 0
+    out = capsys.readouterr().out
+    assert "expert 200.0, random -100.0" in out
+    assert "| hopper_gail | 20 | 80 +- 2 | 0.600 | 0.550 | 0.600 | -1 | 3.00 | - |" in out
+    assert "walker2d" not in out
