@@ -448,10 +448,15 @@ def _progress(metrics, config, done, seconds, chunks_left, steps_per_chunk, comp
             "seconds_left": wall_per_chunk * chunks_left, "compile_seconds": compile_seconds}
 
 
+def _spread(std_over_seeds: float, seeds: int, std_over_episodes: float, episodes: int) -> str:
+    """What a console return's spreads are over: "sd S over N seeds, E over M episodes" (seeds left out for one)."""
+    over_seeds = f"sd {std_over_seeds:.2f} over {seeds} seeds, " if seeds > 1 else "sd "
+    return over_seeds + f"{std_over_episodes:.2f} over {episodes} episodes"
+
+
 def _progress_line(progress: dict, done: int, seeds: int, episodes: int, elapsed: float) -> str:
     """One chunk's console line: the latest evaluation with what its spreads are over, speed, time left."""
-    spread = (f"sd {progress['eval/return_std_over_seeds']:.2f} over {seeds} seeds, " if seeds > 1 else "sd ")
-    spread += f"{progress['eval/return_std_over_episodes']:.2f} over {episodes} episodes"
+    spread = _spread(progress["eval/return_std_over_seeds"], seeds, progress["eval/return_std_over_episodes"], episodes)
     return (f"  iter {done:4d}/{progress['iterations']}  eval return {progress['eval/return_mean']:8.2f} "
             f"({spread})  {progress['env_steps_per_second']:,.0f} env steps/s  ({progress['chunk_seconds']:.1f} s, "
             f"{duration(elapsed)} so far, {duration(progress['seconds_left'])} left)")
@@ -789,8 +794,8 @@ def train_bc(task: str, env, demos, seeds: int, out: Path | None, simile: bool =
     expert_score = float(demos.metadata["expert_score_mean"])
     random_score = random_score_of(env, demos)  # measured by rollouts when the metadata lacks it
     final = np.asarray(metrics["eval/return_mean"])
-    log(f"  bc{'+simile' if simile else ''}: eval return {final.mean():.2f} +- {final.std():.2f} "
-        f"over {seeds} seeds ({elapsed:.1f} s)")
+    spread = _spread(final.std(), seeds, np.asarray(metrics["eval/return_std"]).mean(), config.eval_episodes)
+    log(f"  bc{'+simile' if simile else ''}: eval return {final.mean():.2f} ({spread}) ({elapsed:.1f} s)")
     summary = {"task": task, "method": "bc+simile" if simile else "bc", "seeds": seeds,
                "final_return": _stats(final),
                "final_return_episode_std": np.asarray(metrics["eval/return_std"]).reshape(-1).tolist(),
