@@ -1,13 +1,24 @@
-"""The code in docs/embedding.md runs as written."""
+"""The code in docs/embedding.md and README.md runs as written."""
 
 import re
 from pathlib import Path
 
+ROOT = Path(__file__).parent.parent
+
+
+def first_python_block(name: str) -> str:
+    blocks = re.findall(r"```python\n(.*?)```", (ROOT / name).read_text(), re.S)
+    assert blocks, f"{name} lost its example"
+    return blocks[0]
+
 
 def test_embedding_example_runs(capsys):
-    text = (Path(__file__).parent.parent / "docs" / "embedding.md").read_text()
-    blocks = re.findall(r"```python\n(.*?)```", text, re.S)
-    assert blocks, "docs/embedding.md lost its example"
-    exec(compile(blocks[0], "docs/embedding.md", "exec"), {})
+    exec(compile(first_python_block("docs/embedding.md"), "docs/embedding.md", "exec"), {})
     out = capsys.readouterr().out.split("\n")
     assert out[0] == "(3, 2)" and out[1] == "(2, 2)"
+
+
+def test_readme_example_runs(capsys):
+    """The same program as embedding.md's first one, so it comes from the session's compilation cache."""
+    exec(compile(first_python_block("README.md"), "README.md", "exec"), {})
+    assert capsys.readouterr().out.split("\n")[0] == "(3, 2)"
