@@ -23,8 +23,11 @@ def demos_path(task: str) -> Path:
     path = ASSETS / "demos" / f"{task}.npz"
     if not path.exists():
         shipped = sorted(p.stem for p in (ASSETS / "demos").glob("*.npz"))
+        expert = expert_path(task)
+        make = (f"make them from the shipped expert with `simile-jax demos --env {task} --expert {expert} "
+                f"--trajectories K --out {task}.npz`" if (expert / "policy.json").exists()
+                else "make them with `simile-jax expert` and `simile-jax demos`")
         raise FileNotFoundError(f"no demonstrations are shipped for {task!r} (shipped: {', '.join(shipped) or 'none'});"
-                                f" make them with `simile-jax expert` and `simile-jax demos`, then pass them with "
-                                f"--demos (train, compare) or as TASK.npz in a folder passed with --demos-dir "
-                                f"(reproduce)")
+                                f" {make}, then pass them with --demos (train, compare) or as TASK.npz in a folder "
+                                f"passed with --demos-dir (reproduce)")
     return path

@@ -317,3 +317,14 @@ def test_the_mujoco_demonstrations_are_shipped():
     assert {p.stem for p in made} >= {"ant", "halfcheetah", "hopper", "walker2d"}
     for path in made:
         assert assets.demos_path(path.stem).samefile(path), path
+
+
+def test_missing_demonstrations_name_the_command_that_makes_them():
+    """humanoid's (K = 240, 165 MB) are not shipped, its expert is: the message is the command to run."""
+    with pytest.raises(FileNotFoundError, match="no demonstrations are shipped for 'humanoid'") as err:
+        assets.demos_path("humanoid")
+    command = str(err.value).split("`")[1]
+    assert command == (f"simile-jax demos --env humanoid --expert {assets.expert_path('humanoid')} "
+                       "--trajectories K --out humanoid.npz"), command
+    with pytest.raises(FileNotFoundError, match="make them with `simile-jax expert` and `simile-jax demos`"):
+        assets.demos_path("no-such-task")
