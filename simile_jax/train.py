@@ -1,4 +1,7 @@
-"""Training: one jitted iteration = rollout -> (discriminator | reward net) -> GAE -> TRPO.
+"""Training: one jitted iteration = rollout -> (discriminator | reward net) -> GAE -> TRPO step -> value fit.
+
+TRPO's objective on the rollout (surrogate, KL, the Fisher's envs) is `trpo_objective.py`, bound
+here with `functools.partial`.
 
 `make_trainer(config, env, demos)` returns pure functions over a `TrainState`:
 
@@ -33,6 +36,7 @@ Methods (`config.method`): `"rl"` trains on the environment's true reward (exper
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from typing import Any
 
@@ -43,6 +47,7 @@ import numpy as np
 import optax
 
 from simile_jax import adaboost, advantages, checks, classifier, data, networks, normalizer, rollout, trpo
+from simile_jax import trpo_objective as objective
 
 METHODS = ("rl", "gail", "irl")
 REWARD_TIMINGS = ("after-update", "before-update")
@@ -347,7 +352,10 @@ def make_trainer(config: TrainConfig, env, demos=None, mesh: jax.sharding.Mesh |
     trpo_config = trpo.TRPOConfig(max_kl=cfg.max_kl, cg_iters=cfg.cg_iters, cg_damping=cfg.cg_damping,
                                   backtrack_iters=cfg.backtrack_iters)
     B, T = cfg.num_envs, cfg.rollout_length
-    fisher_envs, fisher_env_blocks = fisher_env_count(cfg.fisher_fraction, B), fisher_blocks(cfg.fisher_fraction, B)
+    policy_step = functools.partial(objective.policy_step, policy=policy, config=trpo_config,
+                                    entropy_coef=cfg.entropy_coef,
+                                    fisher_num_envs=fisher_env_count(cfg.fisher_fraction, B),
+                                    fisher_blocks=fisher_blocks(cfg.fisher_fraction, B))
     value_row_blocks = value_blocks(B, T, cfg.value_minibatches)
     dist = policy.distribution
 
@@ -407,7 +415,6 @@ def make_trainer(config: TrainConfig, env, demos=None, mesh: jax.sharding.Mesh |
         key, key_rollout, key_expert, key_value = jax.random.split(state.key, 4)
         stats = state.obs_stats
         start_state = constrain(state.rollout_state)
-        start_carry = start_state.carry
         with jax.named_scope("rollout"):  # scopes name the ops of each stage in profiles
             rollout_state, traj = rollout.rollout(env, policy, state.policy_params, stats, start_state, key_rollout,
                                                   T)
@@ -430,43 +437,10 @@ def make_trainer(config: TrainConfig, env, demos=None, mesh: jax.sharding.Mesh |
             targets = advantages.value_targets(adv, value_t)
             adv_n = (adv - adv.mean()) / (adv.std() + 1e-8)
 
-        def dist_params_of(params):
-            return policy.sequence(params, start_carry, obs_n, traj.prev_action, traj.reset)
-
-        old_dist = jax.lax.stop_gradient(traj.dist_params)
-
-        def surrogate_of(d):
-            ratio = jnp.exp(dist.log_prob(d, traj.action) - traj.log_prob)
-            return jnp.mean(ratio * adv_n) + cfg.entropy_coef * jnp.mean(dist.entropy(d))
-
-        def mean_kl_of(d):
-            return jnp.mean(dist.kl(old_dist, d))
-
-        def surrogate(params):
-            return surrogate_of(dist_params_of(params))
-
-        def mean_kl(params):
-            return mean_kl_of(dist_params_of(params))
-
-        def surrogate_and_kl(params):  # one replay of the sequences per line-search candidate
-            d = dist_params_of(params)
-            return surrogate_of(d), mean_kl_of(d)
-
-        carry_f, sequences_f = start_carry, (obs_n, traj.prev_action, traj.reset, old_dist)
-        if fisher_envs < B:  # the Fisher of whole env sequences, the same random places in each block
-            per_block = fisher_envs // fisher_env_blocks
-            offsets = jax.random.permutation(jax.random.fold_in(key_value, 1), B // fisher_env_blocks)[:per_block]
-            carry_f, sequences_f = rollout.select_envs(offsets, carry_f, sequences_f, fisher_env_blocks)
-        obs_f, prev_action_f, reset_f, old_dist_f = sequences_f
-
-        def fisher_dist_params_of(params):
-            return policy.sequence(params, carry_f, obs_f, prev_action_f, reset_f)
-
         with jax.named_scope("trpo"):
-            fvp = trpo.make_gauss_newton_fvp(fisher_dist_params_of, lambda d: jnp.mean(dist.kl(old_dist_f, d)),
-                                             state.policy_params, trpo_config.cg_damping)
-            policy_params, info = trpo.trpo_step(surrogate, mean_kl, state.policy_params, trpo_config, fvp,
-                                                 surrogate_and_kl)
+            batch = objective.PolicyBatch(start_state.carry, obs_n, traj.prev_action, traj.reset, traj.action,
+                                               traj.log_prob, jax.lax.stop_gradient(traj.dist_params), adv_n)
+            policy_params, info = policy_step(state.policy_params, batch, jax.random.fold_in(key_value, 1))
         with jax.named_scope("value_fit"):
             value_params, value_opt_state, value_loss = trpo.value_regression(
                 value_net.apply, value_opt, state.value_params, state.value_opt_state,
