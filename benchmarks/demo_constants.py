@@ -7,12 +7,13 @@ The shipped K = 10 demonstrations of `--task` are tiled `--tiles` times (K = 10 
 content does not change the cost). For each K and method, the program `runner.run_training` runs,
 one chunk of seeds vmapped (`trainer.run` of one evaluation block), is built twice:
 
-- `constant`: `trainer.run(state, 1)`, the demonstrations closed over, so XLA embeds them in
-  the program as constants (what every program did before the `expert` argument existed);
+- `constant`: `lambda s: trainer.run(s, 1, expert)`, the demonstrations closed over, so XLA
+  embeds them in the program as constants (what every program did before the `expert` argument
+  existed);
 - `argument`: `trainer.run(state, 1, expert)`, the demonstrations an argument of the program
   (what `runner.run_training` and the other benchmarks do).
 
-Each row gives the demonstrations' size in MB (the classifier's copy, `trainer.expert`), the
+Each row gives the demonstrations' size in MB (the classifier's copy, `train.expert_data`), the
 seconds to trace and lower, to compile, the sizes in MB of the lowered StableHLO text and of the
 serialised executable (what a persistent compilation cache stores), the median seconds
 of a call after a warm-up, and the largest difference between the two programs' outputs (0 when
@@ -38,11 +39,10 @@ from benchmarks.common import command_line, device_slug, median_seconds, write_r
 from simile_jax import assets, data, envs, runner, train  # noqa: E402
 
 
-def measure(trainer, state, mode: str, repeats: int) -> tuple[dict, object]:
+def measure(trainer, state, expert, mode: str, repeats: int) -> tuple[dict, object]:
     """Builds, compiles and times one chunk's program in `mode`; returns the row and its output."""
-    expert = trainer.expert
     if mode == "constant":
-        fn, args = jax.vmap(lambda s: trainer.run(s, 1)), (state,)
+        fn, args = jax.vmap(lambda s: trainer.run(s, 1, expert)), (state,)
     else:
         fn, args = jax.vmap(lambda s, e: trainer.run(s, 1, e), in_axes=(0, None)), (state, expert)
     t0 = time.perf_counter()
@@ -90,12 +90,12 @@ def main(argv=None) -> None:
             config = runner.config_for(args.task, method, env, demos, num_envs=args.num_envs,
                                        rollout_length=args.rollout_length, eval_every=1, num_iterations=1,
                                        eval_episodes=4)
-            trainer = train.make_trainer(config, env, demos)
+            trainer, expert = train.make_trainer(config, env), train.expert_data(demos, env)
             state = jax.jit(jax.vmap(trainer.init))(keys)
-            demo_mb = sum(x.nbytes for x in jax.tree.leaves(trainer.expert)) / 1e6
+            demo_mb = sum(x.nbytes for x in jax.tree.leaves(expert)) / 1e6
             outputs = {}
             for mode in ("constant", "argument"):
-                row, outputs[mode] = measure(trainer, state, mode, args.repeats)
+                row, outputs[mode] = measure(trainer, state, expert, mode, args.repeats)
                 row.update(task=args.task, method=method, trajectories=demos.num_trajectories,
                            demo_mb=round(demo_mb, 3))
                 rows.append(row)

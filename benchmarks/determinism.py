@@ -41,9 +41,10 @@ def worker(args) -> dict:
     switches = methods.method_switches(args.method)
     config = train.TrainConfig(num_envs=args.num_envs, rollout_length=args.rollout_length,
                                num_iterations=args.iterations, eval_every=args.iterations, **switches)
-    trainer = train.make_trainer(config, env, random_demos(env) if switches["method"] != "rl" else None)
+    trainer = train.make_trainer(config, env)
+    expert = None if switches["method"] == "rl" else train.expert_data(random_demos(env), env)
     state0 = jax.block_until_ready(jax.jit(trainer.init)(jax.random.key(args.seed)))
-    run = jax.jit(lambda s: jax.lax.scan(lambda c, _: trainer.iteration(c), s, None, args.iterations))
+    run = jax.jit(lambda s: jax.lax.scan(lambda c, _: trainer.iteration(c, expert), s, None, args.iterations))
     t0 = time.perf_counter()
     compiled = run.lower(state0).compile()
     compile_s = time.perf_counter() - t0

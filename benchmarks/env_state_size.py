@@ -21,10 +21,9 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
-import numpy as np  # noqa: E402
 
 from benchmarks.common import device_slug, write_results  # noqa: E402
-from simile_jax import data, envs, methods, train  # noqa: E402
+from simile_jax import envs, methods, train  # noqa: E402
 
 
 def tree_bytes(tree) -> int:
@@ -41,18 +40,12 @@ def state_bytes(task: str, num_envs: int) -> int:
 
 def learned_state_bytes(task: str, method: str, seeds: int, envs_per_seed: int, rollout_length: int = 50) -> int:
     """Bytes of the vmapped `TrainState` of `method` on `task` without its rollout state: what a
-    checkpoint without env states holds (its metrics aside). The demonstrations are one all-zero
-    trajectory: they set no leaf's size. `rollout_length` sets the AdaBoost fusion's per-step weights."""
+    checkpoint without env states holds (its metrics aside); the demonstrations are no part of it.
+    `rollout_length` sets the AdaBoost fusion's per-step weights."""
     env = envs.make(task)
     config = train.TrainConfig(num_envs=envs_per_seed, rollout_length=rollout_length,
                                **methods.method_switches(method))
-    meta = data.make_metadata(task=task, episode_length=env.episode_length, observation_size=env.observation_size,
-                              action_size=env.action_size, discrete=env.discrete, expert_score_mean=0.0,
-                              expert_score_std=0.0, seed=0)
-    action = np.zeros((10,), np.int32) if env.discrete else np.zeros((10, env.action_size), np.float32)
-    demos = data.demos_from_arrays([np.zeros((10, env.observation_size), np.float32)], [action], [np.zeros(10)],
-                                   meta)
-    trainer = train.make_trainer(config, env, None if method == "rl" else demos)
+    trainer = train.make_trainer(config, env)
     keys = jax.random.split(jax.random.key(0), seeds)
     return tree_bytes(jax.eval_shape(jax.vmap(trainer.init), keys).replace(rollout_state=None))
 

@@ -117,10 +117,10 @@ def profile(method: str, fisher_fraction: float, args) -> dict:
         demos, _ = data.train_test_split(data.load_demos(path, task=env))
     config = runner.config_for(args.task, method, env, demos, num_envs=args.num_envs,
                                rollout_length=args.rollout_length, fisher_fraction=fisher_fraction)
-    trainer = train.make_trainer(config, env, demos)
+    trainer = train.make_trainer(config, env)
     state = jax.jit(trainer.init)(jax.random.key(0))
     n = args.iterations
-    expert = trainer.expert  # an argument, as in runner.run_training
+    expert = None if demos is None else train.expert_data(demos, env)  # an argument, as in runner.run_training
     compiled = jax.jit(lambda s, e: jax.lax.scan(lambda c, _: trainer.iteration(c, e), s, None, n)).lower(
         state, expert).compile()
     for _ in range(2):

@@ -34,12 +34,13 @@ def compiled_iteration(fisher_fraction: float, devices: int, num_envs: int = 64,
     config = train.TrainConfig(num_envs=num_envs, rollout_length=rollout_length, num_iterations=1, eval_every=1,
                                hidden_size=16, fisher_fraction=fisher_fraction, **methods.method_switches(method))
     demos = None if method in methods.RL_SWITCHES else data.load_demos(assets.demos_path("cartpole"))
+    expert = None if demos is None else train.expert_data(demos, env)
     mesh = train.make_mesh(devices)
-    trainer = train.make_trainer(config, env, demos, mesh=mesh)
+    trainer = train.make_trainer(config, env, mesh=mesh)
     state = jax.jit(trainer.init)(jax.random.key(0))
     shardings = train.state_shardings(state, mesh)
     state = jax.device_put(state, shardings)
-    return jax.jit(trainer.iteration, in_shardings=(shardings, None)).lower(state, trainer.expert).compile().as_text()
+    return jax.jit(trainer.iteration, in_shardings=(shardings, None)).lower(state, expert).compile().as_text()
 
 
 def dot_shapes(hlo: str) -> dict:

@@ -62,7 +62,7 @@ def bench(env, demos, method: str, num_envs: int, rollout_length: int, iteration
                                eval_every=iterations, hidden_size=hidden_size, lstm_unroll=lstm_unroll,
                                **switches, **config_changes)
     mesh = None if devices is None else train.make_mesh(devices)  # --devices: the sharded path
-    trainer = train.make_trainer(config, env, demos if switches["method"] != "rl" else None, mesh=mesh)
+    trainer = train.make_trainer(config, env, mesh=mesh)
     state = jax.jit(trainer.init)(jax.random.key(0))
     run_iterations = jax.jit(lambda s, e: jax.lax.scan(lambda c, _: trainer.iteration(c, e), s, None, iterations))
     if mesh is not None:
@@ -72,7 +72,7 @@ def bench(env, demos, method: str, num_envs: int, rollout_length: int, iteration
         run_iterations = jax.jit(run_iterations, in_shardings=(shardings, replicated),
                                  out_shardings=(shardings, replicated))
     t0 = time.perf_counter()
-    expert = trainer.expert  # an argument, as in runner.run_training
+    expert = None if switches["method"] == "rl" else train.expert_data(demos, env)  # an argument, as in runner
     compiled = run_iterations.lower(state, expert).compile()
     compile_s = time.perf_counter() - t0
     state_box = [jax.block_until_ready(compiled(state, expert)[0])]  # warm-up

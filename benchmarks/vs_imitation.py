@@ -128,7 +128,7 @@ def run_ours(method: str, demos, args, seeds: int = 1, fisher_fraction: float = 
                                num_iterations=args.iterations, eval_episodes=args.eval_episodes,
                                num_envs=args.num_envs, rollout_length=args.rollout_length,
                                fisher_fraction=fisher_fraction)
-    trainer = train.make_trainer(config, env, demos)
+    trainer = train.make_trainer(config, env)
 
     def block(state, expert):  # the demonstrations an argument, as in runner.run_training
         return jax.lax.scan(lambda s, _: trainer.iteration(s, expert), state, None, config.eval_every)
@@ -146,7 +146,7 @@ def run_ours(method: str, demos, args, seeds: int = 1, fisher_fraction: float = 
         key = jax.random.key(args.seed)
     t0 = time.perf_counter()
     state = jax.block_until_ready(jax.jit(init)(key))
-    expert = trainer.expert
+    expert = train.expert_data(demos, env)
     block_c = jax.jit(block).lower(state, expert).compile()
     eval_c = jax.jit(evaluate).lower(state).compile()
     compile_seconds = time.perf_counter() - t0

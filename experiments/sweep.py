@@ -94,13 +94,13 @@ def main(argv=None):
                                num_envs=args.num_envs, eval_every=args.eval_every, **fixed)
 
     def trainer_for(value):
-        return train.make_trainer(config.replace(**{args.param: value}), env, train_demos)
+        return train.make_trainer(config.replace(**{args.param: value}), env)
 
     values = jnp.repeat(jnp.asarray(args.values, jnp.float32), args.seeds)  # [V*S]
     keys = jnp.tile(jax.random.split(jax.random.key(args.seed), args.seeds), len(args.values))  # seed i: same key
     init = jax.jit(jax.vmap(lambda k, v: trainer_for(v).init(k)))
     # the demonstrations (the same for every value: only float leaves are swept) an argument of the program
-    expert = trainer_for(args.values[0]).expert
+    expert = train.expert_data(train_demos, env)
     run = jax.jit(jax.vmap(lambda s, v, e: trainer_for(v).run(s, 1, e), in_axes=(0, 0, None)))
     state = init(keys, values)
     curves, iterations, train_chunks = [], [], []

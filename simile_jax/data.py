@@ -668,7 +668,7 @@ def validate_demos(demos: Demos, task: Any = None, *, source: str = "in-memory d
 def check_fits(demos: Demos, env: Any, *, source: str = "the demonstrations given") -> Demos:
     """`validate_demos(demos)`, and their spaces against `env`'s (observation and action sizes,
     discrete or not; the task name is not compared, so demonstrations serve a renamed or shifted
-    copy of their task). What `train.make_trainer` and `bc.make_bc` call. Raises `DemoFormatError`."""
+    copy of their task). What `train.expert_data` and `bc.make_bc` call. Raises `DemoFormatError`."""
     demos = validate_demos(demos, source=source)
     _check_spaces(source, demos.metadata, env)
     return demos

@@ -271,7 +271,7 @@ def run_training(config: train.TrainConfig, env, demos, seeds: int, seed: int = 
     done so far (`metrics` then cover fewer than `config.num_iterations`); `resume=True` continues it.
 
     `held_out_demos`: demonstrations the classifier does not train on, scored every iteration
-    (`train.make_trainer`); `train_imitation` passes the test part of `data.train_test_split`.
+    (`train.expert_data`); `train_imitation` passes the test part of `data.train_test_split`.
 
     Progress: `log` gets a line when compiling starts and one with its duration, then one per chunk
     (iteration, evaluation return with its spreads over seeds and over episodes, env steps/s, time
@@ -310,7 +310,7 @@ def run_training(config: train.TrainConfig, env, demos, seeds: int, seed: int = 
     if envs.backend_of(env) == "mujoco" and mesh.devices.size > 1:
         raise ValueError(f"the mujoco backend steps the physics on the host and cannot shard the env batch over "
                          f"{mesh.devices.size} devices; pass --devices 1 (devices=1), or use the mjx backend")
-    trainer = train.make_trainer(config, env, demos, mesh, held_out_demos)
+    trainer = train.make_trainer(config, env, mesh)
     keys = jax.random.split(jax.random.key(seed), seeds)
     shardings = train.state_shardings(jax.eval_shape(jax.vmap(trainer.init), keys), mesh, env_axis=1)
     replicated = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec())
@@ -318,7 +318,8 @@ def run_training(config: train.TrainConfig, env, demos, seeds: int, seed: int = 
     # the demonstrations are an argument, not constants of the program (see train.py)
     run = jax.jit(jax.vmap(lambda s, e: trainer.run(s, chunk_evals, e), in_axes=(0, None)),
                   in_shardings=(shardings, replicated), out_shardings=(shardings, replicated))
-    expert = jax.device_put(trainer.expert, replicated)
+    expert = None if config.method == "rl" else jax.device_put(train.expert_data(demos, env, held_out_demos),
+                                                                 replicated)
     info = run_info(config, env, demos, seeds, seed, chunk_iterations)
     info["checkpoint_envs"] = checkpoint_envs
     ckpt = None

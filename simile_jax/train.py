@@ -3,25 +3,23 @@
 TRPO's objective on the rollout (surrogate, KL, the Fisher's envs) is `trpo_objective.py`, bound
 here with `functools.partial`.
 
-`make_trainer(config, env, demos)` returns pure functions over a `TrainState`:
+`make_trainer(config, env)` returns a `Trainer` of pure functions over a `TrainState`:
 
 - `init(key) -> TrainState`
-- `iteration(state, expert=None) -> (state, metrics)`: one whole IRL / GAIL / RL iteration, one
-  XLA program.
+- `iteration(state, expert=None) -> (state, metrics)`: one whole IRL / GAIL / RL iteration, one XLA
+  program.
 - `run(state, num_evals, expert=None) -> (state, metrics)`: `num_evals` blocks of
   `config.eval_every` iterations (a `lax.scan` of scans), each block followed by an evaluation of
   the policy on the true reward. Hosts call it in chunks to log, draw progress and checkpoint in
   between.
 
-`expert` is the demonstrations as the classifier reads them (`trainer.expert`, an `ExpertData`;
-None for method "rl"). Left out, the functions use `trainer.expert` as closed-over constants, which
-XLA embeds in every compiled program; pass it as an argument under `jit` (`vmap` it with
-`in_axes=None`) and the program holds only its shapes, so it does not grow with the number of
-demonstrations (`benchmarks/demo_constants.py`). Both give the same results.
+`expert` is the demonstrations as the classifier reads them, `expert_data(demos, env)` (an
+`ExpertData`; None, the default, for method "rl"): always an argument, never a constant of the
+functions, so under `jit` (`vmap` it with `in_axes=None`) the program holds only its shapes and
+does not grow with the number of demonstrations (`benchmarks/demo_constants.py`).
 
-`make_train(config, env, demos)` wraps them as one pure `train(key, expert=None) -> (state,
-metrics)`, so `jax.jit(jax.vmap(train, in_axes=(0, None)))(keys, train.expert)` runs many seeds in
-one program.
+`make_train(config, env)` wraps them as one pure `train(key, expert=None) -> (state, metrics)`, so
+`jax.jit(jax.vmap(train, in_axes=(0, None)))(keys, expert)` runs many seeds in one program.
 
 Devices (`docs/devices.md`): with `mesh=make_mesh(devices)`, both shard the env batch B of the
 rollout state over the mesh's `"envs"` axis (`with_sharding_constraint`; the program is the same
@@ -38,7 +36,8 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
-from typing import Any
+from collections.abc import Callable
+from typing import Any, NamedTuple
 
 import flax.struct
 import jax
@@ -215,9 +214,23 @@ class ExpertData(flax.struct.PyTreeNode):
     held_out: tuple | None = None
 
 
-def expert_data(demos, held_out_demos=None) -> ExpertData:
+def expert_data(demos, env, held_out_demos=None) -> ExpertData:
     """`demos` (trajectory-major, see data.py) as `ExpertData`, normalised by their stats, with
-    `held_out_demos` (if given) normalised alike."""
+    `held_out_demos` (if given) normalised alike; `data.DemoFormatError` unless both fit `env`'s
+    spaces (`data.check_fits`).
+
+    `held_out_demos` (the test part of `data.train_test_split`): demonstrations the classifier never
+    trains on; each iteration then logs `classifier/held_out_expert_accuracy`, the share of the
+    steps of `min(HELD_OUT_WINDOWS, B T / W)` random windows of them that the updated classifier
+    calls "expert", beside `classifier/expert_accuracy` on its training windows (a gap between the
+    two is overfitting to the K demonstrations). It changes nothing else: no draw of the run's keys
+    moves.
+    """
+    if demos is None:
+        raise ValueError("expert_data needs the demonstrations (a data.Demos), got None")
+    demos = data.check_fits(demos, env, source="expert_data's demos")
+    if held_out_demos is not None:
+        held_out_demos = data.check_fits(held_out_demos, env, source="expert_data's held_out_demos")
     mask = np.asarray(demos.mask, bool)
     obs = np.asarray(demos.obs, np.float32)
     mean = obs[mask].mean(axis=0)
@@ -237,15 +250,14 @@ def expert_data(demos, held_out_demos=None) -> ExpertData:
 HELD_OUT_WINDOWS = 1024
 
 
-class Trainer(flax.struct.PyTreeNode):
-    """Pure functions of a run (see the module docstring), static hashable closures, and the
-    demonstrations they read (`expert`, an array leaf)."""
+class Trainer(NamedTuple):
+    """The pure functions of a run (see the module docstring)."""
 
-    init: Any = flax.struct.field(pytree_node=False)
-    iteration: Any = flax.struct.field(pytree_node=False)
-    run: Any = flax.struct.field(pytree_node=False)
-    evaluate: Any = flax.struct.field(pytree_node=False)
-    expert: ExpertData | None = None  # the demonstrations `iteration` and `run` read (None for "rl")
+    init: Callable[[jax.Array], TrainState]
+    iteration: Callable[[TrainState, ExpertData | None], tuple[TrainState, dict]]
+    run: Callable[[TrainState, int, ExpertData | None], tuple[TrainState, dict]]
+    # (state, key, num_episodes=config.eval_episodes) -> true returns [num_episodes]
+    evaluate: Callable[..., jax.Array]
 
 
 ENV_AXIS = "envs"  # the mesh axis the env batch B is sharded over
@@ -317,15 +329,9 @@ def shard_state(state, mesh: jax.sharding.Mesh, env_axis: int = 0):
     return jax.device_put(state, state_shardings(state, mesh, env_axis))
 
 
-def make_trainer(config: TrainConfig, env, demos=None, mesh: jax.sharding.Mesh | None = None,
-                 held_out_demos=None) -> Trainer:
-    """Builds the pure functions of a run of `config` on `env`, imitating `demos` unless method is "rl".
-
-    `held_out_demos` (the test part of `data.train_test_split`): demonstrations the classifier never
-    trains on; each iteration then logs `classifier/held_out_expert_accuracy`, the share of the
-    steps of `min(HELD_OUT_WINDOWS, B T / W)` random windows of them that the updated classifier calls "expert",
-    beside `classifier/expert_accuracy` on its training windows (a gap between the two is
-    overfitting to the K demonstrations). It changes nothing else: no draw of the run's keys moves.
+def make_trainer(config: TrainConfig, env, mesh: jax.sharding.Mesh | None = None) -> Trainer:
+    """Builds the pure functions of a run of `config` on `env`; unless method is "rl", `iteration`
+    and `run` imitate the demonstrations given them as `expert` (`expert_data`).
 
     With `mesh` (`make_mesh`), the rollout state's env axis is constrained to the mesh's `"envs"`
     axis wherever it is made (`init`, each `iteration`), also under `vmap` over seeds; ValueError if
@@ -343,8 +349,6 @@ def make_trainer(config: TrainConfig, env, demos=None, mesh: jax.sharding.Mesh |
             return rollout_state
         return jax.tree.map(lambda x: jax.lax.with_sharding_constraint(x, batch_sharding), rollout_state)
 
-    if cfg.method != "rl" and demos is None:
-        raise ValueError(f"method {cfg.method!r} needs expert demonstrations")
     policy = networks.make_policy(cfg.policy, env.observation_size, env.action_size, env.discrete, cfg.hidden_size,
                                   cfg.lstm_unroll, prev_action=cfg.policy_prev_action)
     value_net = networks.make_value(env.observation_size, cfg.hidden_size)
@@ -360,12 +364,8 @@ def make_trainer(config: TrainConfig, env, demos=None, mesh: jax.sharding.Mesh |
     dist = policy.distribution
 
     learner = None
-    default_expert = None
     W = cfg.classifier_window or T
     if cfg.method != "rl":
-        if held_out_demos is not None:
-            held_out_demos = data.check_fits(held_out_demos, env, source="make_trainer's held_out_demos")
-        default_expert = expert_data(data.check_fits(demos, env, source="make_trainer's demos"), held_out_demos)
         net = networks.make_classifier(cfg.classifier, env.observation_size, env.action_size, env.discrete,
                                        cfg.hidden_size, cfg.lstm_unroll)
         if cfg.method == "gail":
@@ -411,7 +411,9 @@ def make_trainer(config: TrainConfig, env, demos=None, mesh: jax.sharding.Mesh |
         return classifier_state, steps_of(reward, T), metrics
 
     def iteration(state: TrainState, expert: ExpertData | None = None):
-        expert = default_expert if expert is None else expert
+        if learner is not None and expert is None:
+            raise ValueError(f"method {cfg.method!r} imitates demonstrations: pass them as expert "
+                             f"(train.expert_data(demos, env))")
         key, key_rollout, key_expert, key_value = jax.random.split(state.key, 4)
         stats = state.obs_stats
         start_state = constrain(state.rollout_state)
@@ -490,7 +492,7 @@ def make_trainer(config: TrainConfig, env, demos=None, mesh: jax.sharding.Mesh |
         metrics = jax.tree.map(lambda x: x.reshape((num_evals * cfg.eval_every,) + x.shape[2:]), metrics)
         return state, {"train": metrics, "eval": evals}
 
-    return Trainer(init=init, iteration=iteration, run=run, evaluate=evaluate, expert=default_expert)
+    return Trainer(init=init, iteration=iteration, run=run, evaluate=evaluate)
 
 
 def windows_of(x: jax.Array, window: int) -> jax.Array:
@@ -587,19 +589,17 @@ def iterations_to_fraction(eval_return, eval_iteration, fraction, expert_score, 
     return jnp.where(jnp.any(reached), eval_iteration[jnp.argmax(reached)], -1)
 
 
-def make_train(config: TrainConfig, env, demos=None, mesh: jax.sharding.Mesh | None = None, held_out_demos=None):
+def make_train(config: TrainConfig, env, mesh: jax.sharding.Mesh | None = None):
     """A pure `train(key, expert=None) -> (TrainState, metrics)` running `config.num_iterations`
-    iterations; `expert` as in `make_trainer` (the returned function's `.expert` attribute holds
-    the trainer's, to pass as an argument under `jit`).
+    iterations; `expert` as in `make_trainer` (`expert_data(demos, env)`, None for method "rl").
 
-    `mesh`: shard the env batch over its devices (see `make_trainer`, `docs/devices.md`);
-    `held_out_demos`: see `make_trainer`.
+    `mesh`: shard the env batch over its devices (see `make_trainer`, `docs/devices.md`).
 
     `metrics["train"]` holds per-iteration arrays `[num_iterations]`, `metrics["eval"]` the
     evaluations `[num_iterations // eval_every]`, and `metrics["convergence"]` the first evaluated
     iteration reaching 90% and 95% of the expert's normalised score (-1 if never).
     """
-    trainer = make_trainer(config, env, demos, mesh, held_out_demos)
+    trainer = make_trainer(config, env, mesh)
 
     def train(key, expert: ExpertData | None = None):
         state, metrics = trainer.run(trainer.init(key), config.num_iterations // config.eval_every, expert)
@@ -611,5 +611,4 @@ def make_train(config: TrainConfig, env, demos=None, mesh: jax.sharding.Mesh | N
         }
         return state, metrics
 
-    train.expert = trainer.expert
     return train

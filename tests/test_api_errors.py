@@ -26,15 +26,24 @@ SMALL = dict(num_envs=4, rollout_length=10, num_iterations=2, eval_every=2, hidd
 def test_demos_of_other_spaces_are_refused_by_the_builders(obs_size, action_size, field):
     env = envs.make("cartpole")
     demos = make_demos("acrobot", obs_size, action_size)
-    with pytest.raises(data.DemoFormatError, match=f"make_trainer's demos.*{field}"):
-        train.make_trainer(train.TrainConfig(**SMALL), env, demos)
+    with pytest.raises(data.DemoFormatError, match=f"expert_data's demos.*{field}"):
+        train.expert_data(demos, env)
     with pytest.raises(data.DemoFormatError, match=f"make_bc's train_demos.*{field}"):
         bc.make_bc(bc.BCConfig(num_steps=2, eval_every=1), env, demos, demos)
     with pytest.raises(data.DemoFormatError, match="actions"):  # a bare Demos with float actions
-        train.make_trainer(train.TrainConfig(**SMALL), env, make_demos().replace(
-            actions=np.zeros((3, 12), np.float32)))
+        train.expert_data(make_demos().replace(actions=np.zeros((3, 12), np.float32)), env)
     renamed = make_demos("my-cartpole")  # the same spaces under another name serve
-    train.make_trainer(train.TrainConfig(**SMALL), env, renamed)
+    train.expert_data(renamed, env)
+
+
+def test_imitation_without_demonstrations_is_refused():
+    env = envs.make("cartpole")
+    trainer = train.make_trainer(train.TrainConfig(**SMALL), env)
+    state = jax.eval_shape(trainer.init, jax.random.key(0))
+    with pytest.raises(ValueError, match="method 'gail' imitates demonstrations: pass them as expert"):
+        jax.eval_shape(trainer.iteration, state)
+    with pytest.raises(ValueError, match="expert_data needs the demonstrations"):
+        train.expert_data(None, env)
 
 
 @pytest.mark.parametrize("change, message", [

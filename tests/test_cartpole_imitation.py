@@ -23,8 +23,8 @@ def test_gail_reaches_expert(setup, method):
                                num_iterations=15, eval_every=5, eval_episodes=16,
                                expert_score=float(demos.metadata["expert_score_mean"]))
     # the longest run of the suite (seeds 0-2 all reach 200 by iteration 10-15 with either method)
-    train_fn = jax.jit(train.make_train(config, env, train_demos), compiler_options=OPTIMISED)
-    _, metrics = train_fn(jax.random.key(0))
+    train_fn = jax.jit(train.make_train(config, env), compiler_options=OPTIMISED)
+    _, metrics = train_fn(jax.random.key(0), train.expert_data(train_demos, env))
     curve = np.asarray(metrics["eval"]["eval/return_mean"])
     assert curve.max() >= 190.0, f"{method} eval curve {curve}"
     assert curve[-1] >= 190.0, f"{method} eval curve {curve}"

@@ -247,9 +247,9 @@ def small_config(**changes):
 def test_nan_observations_are_counted_and_trpo_rejects_the_step():
     env = NaNObservations(envs.make("cartpole", episode_length=30))
     demos = data.load_demos(assets.demos_path("cartpole"))
-    trainer = train.make_trainer(small_config(), env, demos)
+    trainer = train.make_trainer(small_config(), env)
     state = jax.jit(trainer.init)(jax.random.key(0))
-    new_state, metrics = jax.jit(trainer.iteration)(state)
+    new_state, metrics = jax.jit(trainer.iteration)(state, train.expert_data(demos, env))
     metrics = jax.device_get(metrics)
     steps, envs_, obs_size = 10, 8, env.observation_size
     assert metrics["guard/nonfinite_obs"] == (steps - 1) * envs_ * obs_size  # all but the reset observations

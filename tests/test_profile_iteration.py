@@ -26,9 +26,9 @@ def test_stage_of_reads_the_scope_path():
 
 def test_every_stage_of_the_iteration_has_ops(env, demos):
     """The compiled iteration holds ops in each named stage, so a profile can split it."""
-    trainer = train.make_trainer(test_train.small_config(**test_train.SIMILE, fisher_fraction=0.5), env, demos)
+    trainer = train.make_trainer(test_train.small_config(**test_train.SIMILE, fisher_fraction=0.5), env)
     state = jax.jit(trainer.init)(jax.random.key(0))
-    text = jax.jit(trainer.iteration).lower(state).compile().as_text()
+    text = jax.jit(trainer.iteration).lower(state, train.expert_data(demos, env)).compile().as_text()
     found = set(profile_iteration.op_stages(text).values())
     assert set(profile_iteration.STAGES) <= found, set(profile_iteration.STAGES) - found
 

@@ -26,6 +26,12 @@ def demos(env):
     return data.demos_from_arrays(obs, actions, rewards, meta, max_length=env.episode_length)
 
 
+@pytest.fixture(scope="module")
+def expert_data(env, demos):
+    """The demonstrations as the trainer's functions read them (their `expert` argument)."""
+    return train.expert_data(demos, env)
+
+
 def small_config(**changes):
     base = dict(num_envs=8, rollout_length=10, num_iterations=3, eval_every=3, eval_episodes=2, hidden_size=16,
                 value_epochs=1, value_minibatches=2)
@@ -36,45 +42,47 @@ def small_config(**changes):
 SIMILE = dict(method="gail", policy="lstm", classifier="lstm", fusion="adaboost")
 
 
-def test_iteration_compiles_once_without_host_callbacks(env, demos):
-    trainer = train.make_trainer(small_config(**SIMILE), env, demos)
+def test_iteration_compiles_once_without_host_callbacks(env, expert_data):
+    trainer = train.make_trainer(small_config(**SIMILE), env)
     traces = []
 
-    def counted(state):
+    def counted(state, expert):
         traces.append(1)
-        return trainer.iteration(state)
+        return trainer.iteration(state, expert)
 
     step = jax.jit(counted)
     state = jax.jit(trainer.init)(jax.random.key(0))
-    state, _ = step(state)
-    state, metrics = step(state)
+    state, _ = step(state, expert_data)
+    state, metrics = step(state, expert_data)
     jax.block_until_ready(state)
     assert len(traces) == 1
-    hlo = jax.jit(trainer.iteration).lower(state).as_text()
+    hlo = jax.jit(trainer.iteration).lower(state, expert_data).as_text()
     for marker in ("callback", "host_compute", "outfeed", "infeed"):
         assert marker not in hlo.lower(), f"the iteration's program holds a {marker}"
     assert np.isfinite(float(metrics["trpo/kl"]))
 
 
 @pytest.mark.parametrize("switches", [SIMILE, dict(method="irl")], ids=["gail+simile", "irl"])
-def test_vmapped_program_holds_no_custom_calls(env, demos, switches):
+def test_vmapped_program_holds_no_custom_calls(env, expert_data, switches):
     """No LAPACK or other custom call in `vmap(train)`: jaxlib 0.10's batched CPU QR (once used by
     orthogonal init) can deadlock the 2-core thread pool, as it did in CI."""
-    train_fn = train.make_train(small_config(**switches), env, demos)
-    text = jax.jit(jax.vmap(train_fn)).lower(jax.random.split(jax.random.key(0), 2)).as_text()
+    train_fn = train.make_train(small_config(**switches), env)
+    text = jax.jit(jax.vmap(train_fn, in_axes=(0, None))).lower(jax.random.split(jax.random.key(0), 2),
+                                                                 expert_data).as_text()
     assert "custom_call" not in text
 
 
 # IRL+SIMILE is left out: there one seed of four drifted 1e-3 relative from its separate run after
 # 3 iterations (AdaBoost's sign decisions and the line search amplify float rounding).
 @pytest.mark.parametrize("switches", [SIMILE, dict(method="rl")], ids=["gail+simile", "rl"])
-def test_vmapped_seeds_equal_separate_runs(env, demos, switches):
+def test_vmapped_seeds_equal_separate_runs(env, expert_data, switches):
     config = small_config(**switches)
-    train_fn = train.make_train(config, env, demos if switches["method"] != "rl" else None)
+    train_fn = train.make_train(config, env)
+    expert = expert_data if switches["method"] != "rl" else None
     keys = jax.random.split(jax.random.key(42), 4)
     # the batched run takes the demonstrations as an argument, the separate ones close over them
-    batched, _ = jax.jit(jax.vmap(train_fn, in_axes=(0, None)))(keys, train_fn.expert)
-    single = jax.jit(train_fn)
+    batched, _ = jax.jit(jax.vmap(train_fn, in_axes=(0, None)))(keys, expert)
+    single = jax.jit(lambda key: train_fn(key, expert))
     for i in range(len(keys)):
         alone, _ = single(keys[i])
         for a, b in zip(jax.tree.leaves(alone.policy_params), jax.tree.leaves(batched.policy_params), strict=True):
@@ -87,27 +95,32 @@ def test_demonstrations_passed_as_an_argument_are_not_in_the_program(env, demos)
     embeds them as constants), and it computes bitwise what the closed-over program computes."""
     config = small_config(**SIMILE)
     tiled = demos.take(np.tile(np.arange(demos.num_trajectories), 40))  # K x 40 trajectories
-    trainer, big = train.make_trainer(config, env, demos), train.make_trainer(config, env, tiled)
+    trainer = train.make_trainer(config, env)
+    expert, big = train.expert_data(demos, env), train.expert_data(tiled, env)
     state = jax.jit(trainer.init)(jax.random.key(3))
 
-    def text(t, *expert):
-        return jax.jit(t.iteration).lower(state, *expert).as_text()
+    def text(e):
+        return jax.jit(trainer.iteration).lower(state, e).as_text()
 
-    assert len(text(big, big.expert)) - len(text(trainer, trainer.expert)) < 1000  # the shapes' digits only
-    assert len(text(big)) > len(text(trainer)) + 40 * demos.obs.size  # the closed-over demos, in text
-    closed, passed = jax.jit(trainer.iteration)(state), jax.jit(trainer.iteration)(state, trainer.expert)
+    def closed_text(e):
+        return jax.jit(lambda s: trainer.iteration(s, e)).lower(state).as_text()
+
+    assert len(text(big)) - len(text(expert)) < 1000  # the shapes' digits only
+    assert len(closed_text(big)) > len(closed_text(expert)) + 40 * demos.obs.size  # the closed-over demos, in text
+    closed = jax.jit(lambda s: trainer.iteration(s, expert))(state)
+    passed = jax.jit(trainer.iteration)(state, expert)
     for a, b in zip(jax.tree.leaves(closed), jax.tree.leaves(passed), strict=True):
         if not jax.dtypes.issubdtype(a.dtype, jax.dtypes.prng_key):
             np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
 
 
-def test_hyperparameters_are_traced_leaves(env, demos):
+def test_hyperparameters_are_traced_leaves(env, expert_data):
     """A sweep vmaps over learning rates and coefficients in one program: each lane uses its own
     classifier learning rate, and its own KL bound (varied alone, with the same key)."""
     config = small_config(method="gail")
 
     def run(lr, max_kl):
-        return train.make_train(config.replace(classifier_lr=lr, max_kl=max_kl), env, demos)(jax.random.key(0))
+        return train.make_train(config.replace(classifier_lr=lr, max_kl=max_kl), env)(jax.random.key(0), expert_data)
 
     states, _ = jax.jit(jax.vmap(run))(jnp.array([1e-3, 1e-2]), jnp.array([0.01, 0.01]))
     w = jax.tree.leaves(states.classifier_state.params)[0]
@@ -136,9 +149,9 @@ def test_hyperparameters_are_traced_leaves(env, demos):
     (dict(policy="lstm", policy_prev_action=0), "policy_prev_action must be True or False"),
     (dict(policy_prev_action=False), "changes only the LSTM policy"),
 ])
-def test_bad_configs_are_refused(env, demos, change, message):
+def test_bad_configs_are_refused(env, change, message):
     with pytest.raises(ValueError, match=message):
-        train.make_trainer(small_config(**change), env, demos)
+        train.make_trainer(small_config(**change), env)
 
 
 def test_sampling_blocks():
@@ -154,14 +167,14 @@ def test_sampling_blocks():
     assert train.value_blocks(8, 1, 2) == 4  # 8 rows: 4 blocks of 2, one row per minibatch each
 
 
-def test_fisher_fraction_keeps_the_trust_region(env, demos):
+def test_fisher_fraction_keeps_the_trust_region(env, expert_data):
     """A Fisher from a quarter of the envs (2 of 8) still gives steps that the full-batch line search
     accepts within the KL bound, for the LSTM policy and the MLP."""
     for switches in (SIMILE, dict(method="gail")):
         config = small_config(**switches, fisher_fraction=0.25)
-        trainer = train.make_trainer(config, env, demos)
+        trainer = train.make_trainer(config, env)
         state = jax.jit(trainer.init)(jax.random.key(0))
-        _, metrics = jax.jit(lambda s: jax.lax.scan(lambda c, _: trainer.iteration(c), s, None, 3))(state)
+        _, metrics = jax.jit(lambda s: jax.lax.scan(lambda c, _: trainer.iteration(c, expert_data), s, None, 3))(state)
         kl, accepted = np.asarray(metrics["trpo/kl"]), np.asarray(metrics["trpo/accepted"])
         assert accepted.sum() >= 1, f"{switches}: no step accepted in 3 iterations"
         assert np.all(kl[accepted > 0] <= float(config.max_kl) * (1 + 1e-4)), kl
@@ -223,7 +236,7 @@ def test_windows_of_cuts_each_envs_steps_like_a_loop():
     np.testing.assert_array_equal(np.asarray(train.windows_of(jnp.asarray(x), T)), x)  # W = T: unchanged
 
 
-def test_classifier_window_scores_each_window_from_a_fresh_carry(env, demos):
+def test_classifier_window_scores_each_window_from_a_fresh_carry(env, expert_data):
     """With W < T the recurrent classifier's reward of steps jW .. jW + W - 1 of an env is what it
     gives that window alone; the learner's AdaBoost weights have W entries; training runs."""
     from simile_jax import classifier as classifier_lib
@@ -247,8 +260,8 @@ def test_classifier_window_scores_each_window_from_a_fresh_carry(env, demos):
     assert not np.allclose(whole[:, 0], whole[:, 1])  # windows differ: the test can tell them apart
 
     config = small_config(**SIMILE, classifier_window=W)
-    trainer = train.make_trainer(config, env, demos)
-    state, metrics = jax.jit(trainer.iteration)(jax.jit(trainer.init)(jax.random.key(0)))
+    trainer = train.make_trainer(config, env)
+    state, metrics = jax.jit(trainer.iteration)(jax.jit(trainer.init)(jax.random.key(0)), expert_data)
     assert state.classifier_state.alphas.shape == (W,)
     assert np.isfinite(float(metrics["reward_mean"])) and np.isfinite(float(metrics["trpo/kl"]))
 
@@ -260,17 +273,17 @@ def test_held_out_expert_accuracy_scores_held_out_windows_and_moves_nothing_else
     the run with it computes what the run without it computes."""
     config = small_config(**switches)
     train_demos, test_demos = data.train_test_split(demos)
-    plain = train.make_trainer(config, env, train_demos)
-    scored = train.make_trainer(config, env, train_demos, held_out_demos=test_demos)
-    state = jax.jit(plain.init)(jax.random.key(5))
-    new_plain, m_plain = jax.jit(plain.iteration)(state)
-    new_scored, m_scored = jax.jit(scored.iteration)(state)
+    trainer = train.make_trainer(config, env)
+    plain, scored = train.expert_data(train_demos, env), train.expert_data(train_demos, env, test_demos)
+    state = jax.jit(trainer.init)(jax.random.key(5))
+    new_plain, m_plain = jax.jit(trainer.iteration)(state, plain)
+    new_scored, m_scored = jax.jit(trainer.iteration)(state, scored)
     assert "classifier/held_out_expert_accuracy" not in m_plain
     for a, b in zip(jax.tree.leaves(new_plain), jax.tree.leaves(new_scored), strict=True):
         if not jax.dtypes.issubdtype(a.dtype, jax.dtypes.prng_key):
             np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-6, atol=1e-7)
     # the reference: the held-out stream, the iteration's expert key folded with 1, the new parameters
-    held_out = scored.expert.held_out
+    held_out = scored.held_out
     assert held_out[0].shape == (int(test_demos.lengths.sum()), 4)
     key_expert = jax.random.split(state.key, 4)[2]
     window = config.classifier_window or config.rollout_length
@@ -294,7 +307,7 @@ def test_join_chunks_fills_a_metric_an_older_checkpoint_lacks_with_nan():
     np.testing.assert_array_equal(joined["eval"]["r"], [[0, 1]] * 2)
 
 
-def test_reward_before_update_scores_with_the_classifier_as_it_was(env, demos):
+def test_reward_before_update_scores_with_the_classifier_as_it_was(env, expert_data):
     """`reward_timing="before-update"`: the policy's reward is the learner's reward of the rollout's
     windows under the classifier state the iteration started from (its params and its alphas), not
     the updated one's. With `fusion_alphas="independent"` too, to see it reach the trainer: the new
@@ -302,10 +315,10 @@ def test_reward_before_update_scores_with_the_classifier_as_it_was(env, demos):
     outputs alike), to compile fast; one compiled iteration, run twice (the second from learned alphas)."""
     config = small_config(method="gail", fusion="adaboost", reward_timing="before-update", fusion_alphas="independent",
                           classifier_lr=0.05)
-    trainer = train.make_trainer(config, env, demos)
+    trainer = train.make_trainer(config, env)
     step = jax.jit(trainer.iteration)
-    state, _ = step(jax.jit(trainer.init)(jax.random.key(3)))
-    new, metrics = step(state)
+    state, _ = step(jax.jit(trainer.init)(jax.random.key(3)), expert_data)
+    new, metrics = step(state, expert_data)
     # the reference, from the same keys as the iteration
     net = networks.make_classifier("mlp", 4, 2, True, config.hidden_size)
     learner = classifier.make_gail(net, config.rollout_length, config.classifier_lr, fusion="adaboost")
@@ -313,7 +326,7 @@ def test_reward_before_update_scores_with_the_classifier_as_it_was(env, demos):
     _, key_rollout, key_expert, _ = jax.random.split(state.key, 4)
     _, traj = rollout.rollout(env, policy, state.policy_params, state.obs_stats, state.rollout_state, key_rollout,
                               config.rollout_length)
-    expert = trainer.expert
+    expert = expert_data
     batch = train.policy_windows((traj.obs - expert.obs_mean) / expert.obs_std, traj.action, traj.reset,
                                  config.rollout_length)
     before = learner.reward(state.classifier_state, batch)
@@ -331,9 +344,9 @@ def test_reward_before_update_scores_with_the_classifier_as_it_was(env, demos):
     np.testing.assert_allclose(np.asarray(new.classifier_state.alphas), np.asarray(alphas), rtol=1e-4, atol=1e-5)
 
 
-def test_lstm_policy_without_prev_action_in_the_trainer(env, demos):
+def test_lstm_policy_without_prev_action_in_the_trainer(env):
     """`policy_prev_action=False` reaches the trainer's policy: its LSTM has no action input (shapes only)."""
     for reads, rows in ((True, 4 + 2), (False, 4)):
         config = small_config(method="gail", policy="lstm", policy_prev_action=reads)
-        state = jax.eval_shape(train.make_trainer(config, env, demos).init, jax.random.key(0))
+        state = jax.eval_shape(train.make_trainer(config, env).init, jax.random.key(0))
         assert state.policy_params["torso"]["w_x"].shape == (rows, 4 * config.hidden_size)

@@ -223,11 +223,11 @@ def test_fvp_project_policies_match_hessian(kind, discrete):
 
 
 def test_fisher_of_env_subsets_averages_to_the_full_fisher():
-    """`fisher_fraction < 1` (`trpo_objective.fisher_envs`) takes the Fisher of K of B whole env sequences from their start
-    carries (`rollout.select_envs`); over all K-subsets those products average to the full batch's, and
-    so they do over the subsets of K / 2 places taken alike in each half of the envs (`blocks=2`).
-    With random start carries and no reset at t = 0, a carry paired with another env's sequence
-    would break the equality."""
+    """`fisher_fraction < 1` (`trpo_objective.fisher_envs`) takes the Fisher of K of B whole env
+    sequences from their start carries (`rollout.select_envs`); over all K-subsets those products
+    average to the full batch's, and so they do over the subsets of K / 2 places taken alike in each
+    half of the envs (`blocks=2`). With random start carries and no reset at t = 0, a carry paired
+    with another env's sequence would break the equality."""
     import itertools
 
     from simile_jax import networks, rollout
