@@ -1,9 +1,11 @@
 """The learned signal of imitation: GAIL's discriminator and vanilla IRL's reward network.
 
 Both are a `networks.Classifier` (per-step output `h_t` over windows of `(s, a)` pairs, MLP or
-LSTM) trained on windows of expert steps against windows of the current policy's steps, and both
-give the policy a per-step reward. Each is a learner in the optax style: `init(key) -> state`,
-`update(state, expert, policy) -> (state, metrics)`, plus `reward(state, policy) -> [W, N]`.
+LSTM) trained on windows of expert steps against windows of the current policy's steps by an
+`optax.GradientTransformation`, and both give the policy a per-step reward. Each is a learner in
+the optax style: `init(key) -> state`, `update(state, expert, policy) -> (state, metrics)`, plus
+`reward(state, policy) -> [W, N]`. `make_gail` and `make_irl` take the same keyword arguments
+(IRL's `r_max` aside).
 
 Sign conventions (docs/simile.md):
 - GAIL: `D = sigmoid(h)` is the probability of "expert". The discriminator minimises the
@@ -11,9 +13,9 @@ Sign conventions (docs/simile.md):
   (`reward_form="positive"`, for tasks that end on failure) or `log D = -softplus(-h) < 0`
   (`"negative"`, for tasks that end on success: MountainCar, Acrobot).
 - IRL (Algorithm 1): `R = r_max * tanh(h)`; the reward net minimises
-  `mean R(policy steps) - mean R(expert steps)` (the paper's total-reward gap, per step), with
-  decoupled weight decay. What keeps it stable: the tanh bound, the weight decay, a small
-  learning rate and few steps per iteration (docs/simile.md).
+  `mean R(policy steps) - mean R(expert steps)` (the paper's total-reward gap, per step). What
+  keeps it stable: the tanh bound, the optimizer's decoupled weight decay (`train.py` gives both
+  learners `optax.adamw`), a small learning rate and few steps per iteration (docs/simile.md).
 - `fusion="adaboost"`: the loss trains the AdaBoost-fused score of each window (adaboost.py)
   and the policy's per-step rewards are weighted by the normalised `alpha_t`; `fusion_alphas`
   names the rule that makes the alphas (`adaboost.ALPHA_RULES`).
@@ -139,12 +141,16 @@ def _learner(classifier, window, optimizer, num_steps, loss_fn, reward_fn, fusio
     return ClassifierLearner(init, update, reward, scores)
 
 
-def make_gail(classifier: Classifier, window: int, learning_rate, num_steps: int = 1,
-              fusion: str = "none", reward_form: str = "positive", weight_decay=0.0,
-              fusion_reward: str = "alpha", fusion_alphas: str = "sequential") -> ClassifierLearner:
-    """GAIL's discriminator (Algorithm 2): logistic regression, expert (label 1) against policy."""
+def make_gail(classifier: Classifier, *, window: int, optimizer: optax.GradientTransformation, num_steps: int = 1,
+              fusion: str = "none", fusion_alphas: str = "sequential", fusion_reward: str = "alpha",
+              reward_form: str = "positive") -> ClassifierLearner:
+    """GAIL's discriminator (Algorithm 2): logistic regression, expert (label 1) against policy.
+
+    `window`: W, steps per window; `optimizer` (e.g. `optax.adamw(1e-3, weight_decay=1e-4)`) takes
+    `num_steps` full-batch steps per `update`; `fusion`, `fusion_alphas`, `fusion_reward`: the
+    AdaBoost fusion (module docstring); `reward_form`: the reward's sign (module docstring).
+    """
     _check(fusion, reward_form, fusion_reward, fusion_alphas)
-    optimizer = optax.adamw(learning_rate, weight_decay=weight_decay)
 
     def loss_fn(params, expert, policy, return_alphas=False):
         h_e, h_p = _scores(classifier, params, expert), _scores(classifier, params, policy)
@@ -164,18 +170,18 @@ def make_gail(classifier: Classifier, window: int, learning_rate, num_steps: int
     return _learner(classifier, window, optimizer, num_steps, loss_fn, reward_fn, fusion_reward)
 
 
-def make_irl(classifier: Classifier, window: int, learning_rate, num_steps: int = 1,
-             fusion: str = "none", r_max=1.0, weight_decay=1e-3, reward_form: str = "positive",
-             fusion_reward: str = "alpha", fusion_alphas: str = "sequential") -> ClassifierLearner:
+def make_irl(classifier: Classifier, *, window: int, optimizer: optax.GradientTransformation, num_steps: int = 1,
+             fusion: str = "none", fusion_alphas: str = "sequential", fusion_reward: str = "alpha",
+             reward_form: str = "positive", r_max=1.0) -> ClassifierLearner:
     """Vanilla IRL's reward network (Algorithm 1): `R = r_max * tanh(h)`, minimising the reward gap.
 
-    The policy is given `R + r_max` in [0, 2 r_max] (`reward_form="positive"`) or `R - r_max` in
-    [-2 r_max, 0] (`"negative"`): the gap is blind to a constant, but where episodes end the sign
-    decides whether the agent seeks or avoids the end (docs/simile.md).
+    The arguments are `make_gail`'s, and `r_max`, the bound of `|R|`. The policy is given
+    `R + r_max` in [0, 2 r_max] (`reward_form="positive"`) or `R - r_max` in [-2 r_max, 0]
+    (`"negative"`): the gap is blind to a constant, but where episodes end the sign decides whether
+    the agent seeks or avoids the end (docs/simile.md).
     """
     _check(fusion, reward_form, fusion_reward, fusion_alphas)
     shift = r_max if reward_form == "positive" else -r_max
-    optimizer = optax.adamw(learning_rate, weight_decay=weight_decay)
 
     def loss_fn(params, expert, policy, return_alphas=False):
         r_e = r_max * jnp.tanh(_scores(classifier, params, expert))

@@ -353,6 +353,7 @@ def make_trainer(config: TrainConfig, env, mesh: jax.sharding.Mesh | None = None
                                   cfg.lstm_unroll, prev_action=cfg.policy_prev_action)
     value_net = networks.make_value(env.observation_size, cfg.hidden_size)
     value_opt = optax.adam(cfg.value_lr)
+    classifier_opt = optax.adamw(cfg.classifier_lr, weight_decay=cfg.classifier_weight_decay)
     trpo_config = trpo.TRPOConfig(max_kl=cfg.max_kl, cg_iters=cfg.cg_iters, cg_damping=cfg.cg_damping,
                                   backtrack_iters=cfg.backtrack_iters)
     B, T = cfg.num_envs, cfg.rollout_length
@@ -368,14 +369,12 @@ def make_trainer(config: TrainConfig, env, mesh: jax.sharding.Mesh | None = None
     if cfg.method != "rl":
         net = networks.make_classifier(cfg.classifier, env.observation_size, env.action_size, env.discrete,
                                        cfg.hidden_size, cfg.lstm_unroll)
+        switches = dict(window=W, optimizer=classifier_opt, num_steps=cfg.classifier_steps, fusion=cfg.fusion,
+                        fusion_alphas=cfg.fusion_alphas, fusion_reward=cfg.fusion_reward, reward_form=cfg.reward_form)
         if cfg.method == "gail":
-            learner = classifier.make_gail(net, W, cfg.classifier_lr, cfg.classifier_steps, cfg.fusion,
-                                           cfg.reward_form, cfg.classifier_weight_decay, cfg.fusion_reward,
-                                           cfg.fusion_alphas)
+            learner = classifier.make_gail(net, **switches)
         else:
-            learner = classifier.make_irl(net, W, cfg.classifier_lr, cfg.classifier_steps, cfg.fusion, cfg.r_max,
-                                          cfg.classifier_weight_decay, cfg.reward_form, cfg.fusion_reward,
-                                          cfg.fusion_alphas)
+            learner = classifier.make_irl(net, **switches, r_max=cfg.r_max)
 
     def init(key):
         key_policy, key_value, key_classifier, key_env, key_run = jax.random.split(key, 5)

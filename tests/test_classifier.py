@@ -8,6 +8,7 @@ of both and tested on fresh windows: held-out expert trajectories and new random
 import jax
 import jax.numpy as jnp
 import numpy as np
+import optax
 import pytest
 from cartpole_helpers import controller_action, time_major_demos
 
@@ -17,6 +18,11 @@ W = 10  # window
 N_TRAIN, N_TEST = 256, 512  # windows per side
 HID = 32
 K_EXPERT = 40
+
+
+def adamw(learning_rate, method="gail"):
+    """The optimiser these tests train with: Adam, with IRL's decoupled weight decay 1e-3 (none for GAIL)."""
+    return optax.adamw(learning_rate, weight_decay=1e-3 if method == "irl" else 0.0)
 
 
 def controller(obs, key):
@@ -92,7 +98,8 @@ class Trained:
     def __init__(self, world, kind, fusion, num_steps=300, method="gail", **kwargs):
         self.clf = networks.make_classifier(kind, 4, 2, True, HID)
         make = classifier.make_gail if method == "gail" else classifier.make_irl
-        self.learner = make(self.clf, W, 3e-3, num_steps=num_steps, fusion=fusion, **kwargs)
+        self.learner = make(self.clf, window=W, optimizer=adamw(3e-3, method), num_steps=num_steps, fusion=fusion,
+                            **kwargs)
         self.init_state = self.learner.init(jax.random.key(5))
         self.state, self.metrics = jax.jit(self.learner.update)(
             self.init_state, world.expert_train, world.policy_train
@@ -209,7 +216,7 @@ def test_gail_loss_and_metrics_match_formula(world):
                 params, clf.initial_carry(N_TRAIN), b.obs, b.action, b.reset
             )
         )
-        learner = classifier.make_gail(clf, W, 1e-3, num_steps=1, fusion=fusion)
+        learner = classifier.make_gail(clf, window=W, optimizer=adamw(1e-3), num_steps=1, fusion=fusion)
         state = learner.init(jax.random.key(0))
         np.testing.assert_array_equal(state.alphas, np.ones(W))
         update = jax.jit(learner.update)
@@ -287,7 +294,7 @@ def test_gail_reward_signs_and_values(world, gail_mlp):
     batch = world.policy_test
     h = np.asarray(t.scores(t.state.params, batch), np.float64)
     positive = np.asarray(t.reward(t.state, batch))
-    negative_learner = classifier.make_gail(t.clf, W, 1e-3, reward_form="negative")
+    negative_learner = classifier.make_gail(t.clf, window=W, optimizer=adamw(1e-3), reward_form="negative")
     negative = np.asarray(jax.jit(negative_learner.reward)(t.state, batch))
     assert positive.shape == negative.shape == (W, N_TEST)
     assert positive.min() > 0 and negative.max() < 0
@@ -323,11 +330,11 @@ def test_uniform_fusion_reward_leaves_the_steps_unweighted(world, gail_lstm_ada,
     batch = world.policy_test
     h = np.asarray(t.scores(t.state.params, batch), np.float64)
     make = classifier.make_gail if method == "gail" else classifier.make_irl
-    uniform = make(t.clf, W, 3e-3, fusion="adaboost", fusion_reward="uniform")
+    uniform = make(t.clf, window=W, optimizer=adamw(3e-3, method), fusion="adaboost", fusion_reward="uniform")
     expected = np.logaddexp(0.0, h) if method == "gail" else np.tanh(h) + 1.0
     np.testing.assert_allclose(np.asarray(uniform.reward(t.state, batch)), expected, rtol=1e-5, atol=1e-6)
     # and the update is the same as with weighted rewards: only the policy's reward changes
-    weighted = make(t.clf, W, 3e-3, fusion="adaboost")
+    weighted = make(t.clf, window=W, optimizer=adamw(3e-3, method), fusion="adaboost")
     a, _ = jax.jit(uniform.update)(t.state, world.expert_train, world.policy_train)
     b, _ = jax.jit(weighted.update)(t.state, world.expert_train, world.policy_train)
     np.testing.assert_allclose(a.alphas, b.alphas, rtol=1e-6)
@@ -369,20 +376,20 @@ def test_irl_rewards_bounded_and_ordered(world, kind, fusion):
 def test_unknown_switches_raise():
     clf = networks.make_classifier("mlp", 4, 2, True, 4)
     with pytest.raises(ValueError, match="unknown fusion 'boost'"):
-        classifier.make_gail(clf, W, 1e-3, fusion="boost")
+        classifier.make_gail(clf, window=W, optimizer=adamw(1e-3), fusion="boost")
     with pytest.raises(ValueError, match="unknown reward_form 'zero'"):
-        classifier.make_gail(clf, W, 1e-3, reward_form="zero")
+        classifier.make_gail(clf, window=W, optimizer=adamw(1e-3), reward_form="zero")
     with pytest.raises(ValueError, match="unknown fusion"):
-        classifier.make_irl(clf, W, 1e-3, fusion="x")
+        classifier.make_irl(clf, window=W, optimizer=adamw(1e-3, "irl"), fusion="x")
     with pytest.raises(ValueError, match="unknown reward_form"):
-        classifier.make_irl(clf, W, 1e-3, reward_form="zero")
+        classifier.make_irl(clf, window=W, optimizer=adamw(1e-3, "irl"), reward_form="zero")
     with pytest.raises(ValueError, match="unknown fusion_reward 'sum'"):
-        classifier.make_gail(clf, W, 1e-3, fusion_reward="sum")
+        classifier.make_gail(clf, window=W, optimizer=adamw(1e-3), fusion_reward="sum")
 
 
 def test_irl_negative_form_is_r_max_tanh_minus_r_max():
     clf = networks.make_classifier("mlp", 4, 2, True, 4)
-    learner = classifier.make_irl(clf, 3, 1e-3, r_max=2.0, reward_form="negative")
+    learner = classifier.make_irl(clf, window=3, optimizer=adamw(1e-3, "irl"), r_max=2.0, reward_form="negative")
     state = learner.init(jax.random.key(0))
     obs = jax.random.normal(jax.random.key(1), (3, 5, 4)) * 10
     batch = classifier.SequenceBatch(obs, jnp.zeros((3, 5), jnp.int32), jnp.zeros((3, 5)), jnp.ones((3, 5)))

@@ -3,6 +3,7 @@
 import jax
 import jax.numpy as jnp
 import numpy as np
+import optax
 import pytest
 
 from simile_jax import adaboost, classifier, data, envs, expert, networks, normalizer, rollout, train
@@ -242,7 +243,7 @@ def test_classifier_window_scores_each_window_from_a_fresh_carry(env, expert_dat
     from simile_jax import classifier as classifier_lib
     T, B, W = 10, 3, 5
     net = networks.make_classifier("lstm", env.observation_size, env.action_size, True, 8)
-    learner = classifier_lib.make_gail(net, W, 1e-3, fusion="adaboost")
+    learner = classifier_lib.make_gail(net, window=W, optimizer=optax.adam(1e-3), fusion="adaboost")
     state = learner.init(jax.random.key(0))
     state = state._replace(alphas=jnp.linspace(0.5, 1.5, W))
     obs = jax.random.normal(jax.random.key(1), (T, B, env.observation_size))
@@ -321,7 +322,7 @@ def test_reward_before_update_scores_with_the_classifier_as_it_was(env, expert_d
     new, metrics = step(state, expert_data)
     # the reference, from the same keys as the iteration
     net = networks.make_classifier("mlp", 4, 2, True, config.hidden_size)
-    learner = classifier.make_gail(net, config.rollout_length, config.classifier_lr, fusion="adaboost")
+    learner = classifier.make_gail(net, window=config.rollout_length, optimizer=optax.adam(1e-3), fusion="adaboost")
     policy = networks.make_policy("mlp", 4, 2, True, config.hidden_size)
     _, key_rollout, key_expert, _ = jax.random.split(state.key, 4)
     _, traj = rollout.rollout(env, policy, state.policy_params, state.obs_stats, state.rollout_state, key_rollout,
