@@ -34,11 +34,15 @@ accuracy, sets the weights. Two rules do not depend on that order:
 
 from __future__ import annotations
 
+from typing import get_args
+
 import jax
 import jax.numpy as jnp
 
+from simile_jax import switches
+
 EPS_CLIP = 1e-6
-ALPHA_RULES = ("sequential", "independent", "greedy")
+ALPHA_RULES = get_args(switches.FusionAlphas)  # ("sequential", "independent", "greedy")
 TIE = 1e-6  # weighted errors this close are a tie in the greedy rule
 
 
@@ -59,7 +63,8 @@ def _check_shapes(scores, labels, mask):
                          f"{mask.shape}, {labels.shape}")
 
 
-def alphas_by_rule(scores: jax.Array, labels: jax.Array, mask: jax.Array, rule: str = "sequential") -> jax.Array:
+def alphas_by_rule(scores: jax.Array, labels: jax.Array, mask: jax.Array,
+                   rule: switches.FusionAlphas = "sequential") -> jax.Array:
     """AdaBoost weights `alpha [W]` by `rule` (one of `ALPHA_RULES`; shapes as `adaboost_alphas`)."""
     if rule == "sequential":
         return adaboost_alphas(scores, labels, mask)

@@ -14,7 +14,7 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from simile_jax import checks, data, networks, normalizer, rollout
+from simile_jax import checks, data, networks, normalizer, rollout, switches
 
 
 def _static(default):
@@ -23,7 +23,7 @@ def _static(default):
 
 @flax.struct.dataclass
 class BCConfig:
-    policy: str = _static("mlp")  # "mlp" or "lstm"
+    policy: switches.Torso = _static("mlp")
     hidden_size: int = _static(100)  # units per layer / LSTM units
     num_steps: int = _static(2000)  # optimiser steps
     batch_size: int = _static(128)  # steps per minibatch (MLP); the LSTM uses all train trajectories
@@ -34,8 +34,7 @@ class BCConfig:
 
 def validate_config(config: BCConfig) -> None:
     """Raises ValueError naming the field for an impossible configuration."""
-    if config.policy not in networks.TORSOS:
-        raise ValueError(f"unknown policy {config.policy!r}; expected one of {networks.TORSOS}")
+    switches.check("policy", config.policy, switches.Torso)
     for name in ("hidden_size", "num_steps", "batch_size", "eval_every", "eval_episodes"):
         value = getattr(config, name)
         if not checks.is_count(value):

@@ -18,7 +18,7 @@ Sign conventions (docs/simile.md):
   learners `optax.adamw`), a small learning rate and few steps per iteration (docs/simile.md).
 - `fusion="adaboost"`: the loss trains the AdaBoost-fused score of each window (adaboost.py)
   and the policy's per-step rewards are weighted by the normalised `alpha_t`; `fusion_alphas`
-  names the rule that makes the alphas (`adaboost.ALPHA_RULES`).
+  names the rule that makes the alphas (`switches.FusionAlphas`).
 """
 
 from __future__ import annotations
@@ -31,12 +31,8 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from simile_jax import adaboost
+from simile_jax import adaboost, switches
 from simile_jax.networks import Classifier
-
-FUSIONS = ("none", "adaboost")
-FUSION_REWARDS = ("alpha", "uniform")
-REWARD_FORMS = ("positive", "negative")
 
 
 class SequenceBatch(NamedTuple):
@@ -92,15 +88,11 @@ def _alphas(fusion: str, expert_scores, policy_scores, expert: SequenceBatch, po
     return adaboost.alphas_by_rule(scores, labels, mask, rule)
 
 
-def _check(fusion, reward_form=None, fusion_reward="alpha", fusion_alphas="sequential"):
-    if fusion not in FUSIONS:
-        raise ValueError(f"unknown fusion {fusion!r}; expected one of {FUSIONS}")
-    if fusion_alphas not in adaboost.ALPHA_RULES:
-        raise ValueError(f"unknown fusion_alphas {fusion_alphas!r}; expected one of {adaboost.ALPHA_RULES}")
-    if fusion_reward not in FUSION_REWARDS:
-        raise ValueError(f"unknown fusion_reward {fusion_reward!r}; expected one of {FUSION_REWARDS}")
-    if reward_form is not None and reward_form not in REWARD_FORMS:
-        raise ValueError(f"unknown reward_form {reward_form!r}; expected one of {REWARD_FORMS}")
+def _check(fusion, reward_form, fusion_reward, fusion_alphas):
+    switches.check("fusion", fusion, switches.Fusion)
+    switches.check("fusion_alphas", fusion_alphas, switches.FusionAlphas)
+    switches.check("fusion_reward", fusion_reward, switches.FusionReward)
+    switches.check("reward_form", reward_form, switches.RewardForm)
 
 
 def _learner(classifier, window, optimizer, num_steps, loss_fn, reward_fn, fusion_reward) -> ClassifierLearner:
@@ -142,8 +134,9 @@ def _learner(classifier, window, optimizer, num_steps, loss_fn, reward_fn, fusio
 
 
 def make_gail(classifier: Classifier, *, window: int, optimizer: optax.GradientTransformation, num_steps: int = 1,
-              fusion: str = "none", fusion_alphas: str = "sequential", fusion_reward: str = "alpha",
-              reward_form: str = "positive") -> ClassifierLearner:
+              fusion: switches.Fusion = "none", fusion_alphas: switches.FusionAlphas = "sequential",
+              fusion_reward: switches.FusionReward = "alpha",
+              reward_form: switches.RewardForm = "positive") -> ClassifierLearner:
     """GAIL's discriminator (Algorithm 2): logistic regression, expert (label 1) against policy.
 
     `window`: W, steps per window; `optimizer` (e.g. `optax.adamw(1e-3, weight_decay=1e-4)`) takes
@@ -171,8 +164,9 @@ def make_gail(classifier: Classifier, *, window: int, optimizer: optax.GradientT
 
 
 def make_irl(classifier: Classifier, *, window: int, optimizer: optax.GradientTransformation, num_steps: int = 1,
-             fusion: str = "none", fusion_alphas: str = "sequential", fusion_reward: str = "alpha",
-             reward_form: str = "positive", r_max=1.0) -> ClassifierLearner:
+             fusion: switches.Fusion = "none", fusion_alphas: switches.FusionAlphas = "sequential",
+             fusion_reward: switches.FusionReward = "alpha", reward_form: switches.RewardForm = "positive",
+             r_max=1.0) -> ClassifierLearner:
     """Vanilla IRL's reward network (Algorithm 1): `R = r_max * tanh(h)`, minimising the reward gap.
 
     The arguments are `make_gail`'s, and `r_max`, the bound of `|R|`. The policy is given

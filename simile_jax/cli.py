@@ -41,6 +41,7 @@ import threading
 import time
 import warnings
 from pathlib import Path
+from typing import get_args
 
 EXIT_USAGE = 2
 EXIT_FAILED = 1
@@ -229,6 +230,7 @@ def _names() -> tuple[str, str]:
 
 def _build_parser() -> argparse.ArgumentParser:
     import simile_jax
+    from simile_jax import switches
 
     tasks, method_names = _names()
     parser = _Parser(prog="simile-jax", description=__doc__.split("\n\n")[0], formatter_class=_HelpFormatter,
@@ -269,7 +271,7 @@ def _build_parser() -> argparse.ArgumentParser:
     p.add_argument("--max-seconds", type=_positive_float, default=None,
                    help="stop training after the evaluation block that passes this many seconds; the expert is "
                         "saved as it is then (checkpointed: --resume continues toward --iterations)")
-    p.add_argument("--policy", choices=["mlp", "lstm"], default="mlp", help="the policy network")
+    p.add_argument("--policy", choices=get_args(switches.Torso), default="mlp", help="the policy network")
     p.add_argument("--seed", type=_non_negative_int, default=0, help="PRNG seed")
     p.add_argument("--eval-episodes", type=_positive_int, default=100, help="episodes of the final evaluation")
     p.add_argument("--eval-every", type=_positive_int, default=None,
@@ -323,7 +325,7 @@ def _build_parser() -> argparse.ArgumentParser:
     p.add_argument("--classifier-window", type=_positive_int, default=None,
                    help="steps per window of the discriminator / reward net, a divisor of the rollout length "
                         "(default: the whole rollout)")
-    p.add_argument("--fusion-reward", choices=("alpha", "uniform"), default=None,
+    p.add_argument("--fusion-reward", choices=get_args(switches.FusionReward), default=None,
                    help="with AdaBoost fusion, the policy's per-step rewards: weighted by alpha_t / mean alpha "
                         "(alpha, the default) or unweighted (uniform)")
     p.add_argument("--hidden-size", type=_positive_int, default=None, help="units per hidden layer (default: 100)")

@@ -8,6 +8,8 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
+from simile_jax import switches
+
 METHOD_SWITCHES: dict[str, dict] = {
     "gail": dict(method="gail", policy="mlp", classifier="mlp", fusion="none"),
     "gail+simile": dict(method="gail", policy="lstm", classifier="lstm", fusion="adaboost"),
@@ -63,7 +65,7 @@ class TaskDefaults(NamedTuple):
     """What differs between tasks in the reproduction."""
 
     num_trajectories: int  # K expert trajectories (the paper's, from the GAIL paper)
-    reward_form: str  # GAIL reward sign: "negative" where episodes end on success
+    reward_form: switches.RewardForm  # GAIL reward sign: "negative" where episodes end on success
     num_envs: int  # B
     rollout_length: int  # T
     num_iterations: int  # imitation iterations

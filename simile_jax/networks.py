@@ -20,18 +20,18 @@ from __future__ import annotations
 
 import functools
 from collections.abc import Callable
-from typing import Any, NamedTuple
+from typing import Any, NamedTuple, get_args
 
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
-from simile_jax import distributions
+from simile_jax import distributions, switches
 
 Params = Any
 Carry = Any
 
-TORSOS = ("mlp", "lstm")
+TORSOS = get_args(switches.Torso)  # ("mlp", "lstm")
 
 
 class LSTMCarry(NamedTuple):

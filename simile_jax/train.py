@@ -33,9 +33,9 @@ Methods (`config.method`): `"rl"` trains on the environment's true reward (exper
 
 from __future__ import annotations
 
-import dataclasses
 import functools
 import math
+import typing
 from collections.abc import Callable
 from typing import Any, NamedTuple
 
@@ -45,11 +45,8 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from simile_jax import adaboost, advantages, checks, classifier, data, networks, normalizer, rollout, trpo
+from simile_jax import advantages, checks, classifier, data, networks, normalizer, rollout, switches, trpo
 from simile_jax import trpo_objective as objective
-
-METHODS = ("rl", "gail", "irl")
-REWARD_TIMINGS = ("after-update", "before-update")
 
 
 def _static(default):
@@ -58,26 +55,29 @@ def _static(default):
 
 @flax.struct.dataclass
 class TrainConfig:
-    """Everything a training run depends on but the key. Static fields shape the program; the
-    float fields are array leaves, so a sweep may `vmap` over them."""
+    """Everything a training run depends on but the key. The static fields shape the program: the
+    string switches (each a `Literal` of `switches.py`), the sizes and counts, and `fisher_fraction`,
+    a float that sets how many envs the Fisher reads. The other float fields are array leaves, so a
+    sweep may `vmap` over them."""
 
-    method: str = _static("gail")  # "rl" (true reward, experts), "gail" or "irl"
-    policy: str = _static("mlp")  # policy torso: "mlp" or "lstm" (SIMILE)
-    classifier: str = _static("mlp")  # discriminator / reward-net torso: "mlp" or "lstm"
-    fusion: str = _static("none")  # per-step output fusion: "none" or "adaboost"
+    method: switches.Method = _static("gail")  # "rl" (true reward, experts), "gail" or "irl"
+    policy: switches.Torso = _static("mlp")  # policy torso: "mlp" or "lstm" (SIMILE)
+    classifier: switches.Torso = _static("mlp")  # discriminator / reward-net torso: "mlp" or "lstm"
+    fusion: switches.Fusion = _static("none")  # per-step output fusion: "none" or "adaboost"
     # with fusion, the policy's per-step rewards: "alpha" (weighted by alpha_t / mean alpha, step t of
     # its classifier window) or "uniform" (unweighted; the alphas then only fuse the classifier's loss)
-    fusion_reward: str = _static("alpha")
+    fusion_reward: switches.FusionReward = _static("alpha")
     # with fusion, the rule that makes the alphas (adaboost.py, docs/simile.md): "sequential" (discrete
     # AdaBoost walking the window's steps t = 0..W-1 in order), "independent" (each step's own error
     # under uniform weights) or "greedy" (AdaBoost choosing from the pool of the W steps)
-    fusion_alphas: str = _static("sequential")
+    fusion_alphas: switches.FusionAlphas = _static("sequential")
     # when the policy's reward is scored: "after-update" (by the classifier just updated on this
     # batch) or "before-update" (GAIL's code: by the classifier as it was, params and alphas, then update)
-    reward_timing: str = _static("after-update")
+    reward_timing: switches.RewardTiming = _static("after-update")
     # whether the LSTM policy reads a_{t-1} beside s_t (False: s_t alone, no action input at all)
     policy_prev_action: bool = _static(True)
-    reward_form: str = _static("positive")  # reward sign: "positive" (GAIL -log(1-D), IRL R + r_max) or "negative"
+    # reward sign: "positive" (GAIL -log(1-D), IRL R + r_max) or "negative"
+    reward_form: switches.RewardForm = _static("positive")
     num_envs: int = _static(100)  # B, parallel environments
     rollout_length: int = _static(50)  # T, steps per env per iteration
     # W, steps per window of the classifier (its LSTM starts each window afresh; AdaBoost fuses W
@@ -92,11 +92,11 @@ class TrainConfig:
     value_minibatches: int = _static(4)  # minibatches per pass
     classifier_steps: int = _static(5)  # optimiser steps of the discriminator / reward net per iteration
     cg_iters: int = _static(10)  # conjugate-gradient iterations of TRPO
+    backtrack_iters: int = _static(10)  # line-search steps of TRPO
     # share of the B envs whose steps enter TRPO's Fisher-vector products (a random subset of whole
     # env sequences each iteration; the GAIL paper's code uses 0.1 of the samples). The gradient and
-    # the line search always use the whole batch.
+    # the line search always use the whole batch. Static: it sets the number of envs, a shape.
     fisher_fraction: float = _static(1.0)
-    backtrack_iters: int = _static(10)  # line-search steps of TRPO
     gamma: float = 0.99  # discount
     gae_lambda: float = 0.97  # GAE lambda
     max_kl: float = 0.01  # TRPO KL bound
@@ -110,33 +110,21 @@ class TrainConfig:
     expert_score: float = 1.0  # true return of the expert (for the normalised score)
     random_score: float = 0.0  # true return of a uniformly random policy
 
-    def replace(self, **changes) -> TrainConfig:
-        return dataclasses.replace(self, **changes)
+
+# the string switches of TrainConfig: field -> its Literal (validate_config checks each)
+SWITCHES = {name: hint for name, hint in typing.get_type_hints(TrainConfig).items()
+            if typing.get_origin(hint) is typing.Literal}
 
 
 def validate_config(config: TrainConfig) -> None:
     """Raises ValueError naming the field for an impossible configuration."""
-    if config.method not in METHODS:
-        raise ValueError(f"unknown method {config.method!r}; expected one of {METHODS}")
-    for name in ("policy", "classifier"):
-        if getattr(config, name) not in networks.TORSOS:
-            raise ValueError(f"unknown {name} {getattr(config, name)!r}; expected one of {networks.TORSOS}")
-    if config.fusion not in classifier.FUSIONS:
-        raise ValueError(f"unknown fusion {config.fusion!r}; expected one of {classifier.FUSIONS}")
-    if config.fusion_reward not in classifier.FUSION_REWARDS:
-        raise ValueError(f"unknown fusion_reward {config.fusion_reward!r}; expected one of "
-                         f"{classifier.FUSION_REWARDS}")
-    if config.fusion_alphas not in adaboost.ALPHA_RULES:
-        raise ValueError(f"unknown fusion_alphas {config.fusion_alphas!r}; expected one of {adaboost.ALPHA_RULES}")
-    if config.reward_timing not in REWARD_TIMINGS:
-        raise ValueError(f"unknown reward_timing {config.reward_timing!r}; expected one of {REWARD_TIMINGS}")
+    for name, switch in SWITCHES.items():
+        switches.check(name, getattr(config, name), switch)
     if not isinstance(config.policy_prev_action, bool):
         raise ValueError(f"policy_prev_action must be True or False, got {config.policy_prev_action!r}")
     if not config.policy_prev_action and config.policy != "lstm":
         raise ValueError("policy_prev_action=False changes only the LSTM policy (the MLP policy sees s_t alone); "
                          "leave it True with policy 'mlp'")
-    if config.reward_form not in classifier.REWARD_FORMS:
-        raise ValueError(f"unknown reward_form {config.reward_form!r}; expected one of {classifier.REWARD_FORMS}")
     for name in ("num_envs", "rollout_length", "num_iterations", "eval_every", "eval_episodes", "hidden_size",
                  "lstm_unroll", "value_epochs", "value_minibatches", "classifier_steps", "cg_iters", "backtrack_iters",
                  "classifier_window"):
@@ -147,8 +135,7 @@ def validate_config(config: TrainConfig) -> None:
         if value < minimum:
             raise ValueError(f"{name} must be >= {minimum}, got {value}")
     for name in ("gamma", "gae_lambda", "max_kl", "cg_damping", "entropy_coef", "init_log_std", "value_lr",
-                 "classifier_lr", "classifier_weight_decay", "r_max", "expert_score", "random_score",
-                 "fisher_fraction"):
+                 "classifier_lr", "classifier_weight_decay", "r_max", "expert_score", "random_score"):
         value = getattr(config, name)
         if isinstance(value, (str, bool)) or not (isinstance(value, (int, float)) or hasattr(value, "dtype")):
             raise ValueError(f"{name} must be a number (or an array of them, to vmap over), got {value!r}")
@@ -158,8 +145,11 @@ def validate_config(config: TrainConfig) -> None:
     if window < 0 or window > config.rollout_length or (window and config.rollout_length % window):
         raise ValueError(f"classifier_window must divide rollout_length ({config.rollout_length}) or be 0 "
                          f"(the whole rollout), got {config.classifier_window}")
-    if not 0.0 < float(config.fisher_fraction) <= 1.0:
-        raise ValueError(f"fisher_fraction must be in (0, 1], got {config.fisher_fraction}")
+    fraction = config.fisher_fraction
+    if isinstance(fraction, (bool, np.bool_)) or not isinstance(fraction, (int, float, np.integer, np.floating)) \
+            or not 0.0 < fraction <= 1.0:
+        raise ValueError(f"fisher_fraction must be a number in (0, 1] (static: it sets the Fisher's number of "
+                         f"envs), got {fraction!r}")
     if config.num_iterations % config.eval_every:
         raise ValueError(f"num_iterations ({config.num_iterations}) must be a multiple of eval_every "
                          f"({config.eval_every})")

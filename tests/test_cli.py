@@ -216,7 +216,9 @@ def test_bad_options(capsys, demos_file, tmp_path):
 
 def test_fusion_reward_reaches_the_config(monkeypatch, demos_file, tmp_path):
     """The parser's choices are the library's, and the option is passed on to the run."""
-    from simile_jax import classifier, runner
+    from typing import get_args
+
+    from simile_jax import runner, switches
 
     seen = {}
 
@@ -225,7 +227,7 @@ def test_fusion_reward_reaches_the_config(monkeypatch, demos_file, tmp_path):
         return {"task": "cartpole", "method": "gail+simile", "seeds": 1, "final_return": 0.0}
 
     monkeypatch.setattr(runner, "train_imitation", fake_train_imitation)
-    for choice in classifier.FUSION_REWARDS:
+    for choice in get_args(switches.FusionReward):
         argv = train_args(demos_file, tmp_path / choice, "cartpole", "gail+simile", "--fusion-reward", choice)
         assert cli.main([str(a) for a in argv]) == 0
         assert seen["fusion_reward"] == choice
