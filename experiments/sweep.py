@@ -120,11 +120,8 @@ def main(argv=None):
     for v, runs in zip(args.values, curve, strict=True):
         final = runs[:, -1]
         norm = np.asarray(train.normalized_score(final, config.expert_score, config.random_score))
-        conv = {}
-        for frac in (0.9, 0.95):
-            its = jax.vmap(lambda r, f=frac: train.iterations_to_fraction(
-                r, jnp.asarray(iterations), f, config.expert_score, config.random_score))(jnp.asarray(runs))
-            conv[f"iterations_to_{int(frac * 100)}"] = [int(i) for i in np.asarray(its)]
+        conv = {name: [int(i) for i in np.asarray(its)] for name, its in train.convergence(
+            jnp.asarray(runs), jnp.asarray(iterations), config.expert_score, config.random_score).items()}
         results.append({"value": v, "final_return": {"mean": float(final.mean()), "std": float(final.std()),
                                                      "values": final.tolist()},
                         "normalized_score": {"mean": float(norm.mean()), "std": float(norm.std()),

@@ -11,9 +11,8 @@ the action it then took. The observation after the last action is not stored. St
 The file format is specified in `docs/demos-format.md`; `load_demos` checks every part of it and
 raises `DemoFormatError` naming the file, the field, what was expected and what was found.
 
-Everything here is host-side numpy, except `expert_stats`, which is written in `jax.numpy` and can
-be called under `jit`. A `Demos` is a pytree (its metadata is static), so `jax.device_put(demos)` or
-passing it to a jitted function works.
+Everything here is host-side numpy. A `Demos` is a pytree (its metadata is static), so
+`jax.device_put(demos)` or passing it to a jitted function works.
 """
 
 from __future__ import annotations
@@ -1153,16 +1152,18 @@ def train_test_split(demos: Demos, train_fraction: float = 0.7, seed: int = 0) -
     return part("train", train_idx), part("test", test_idx)
 
 
-def expert_stats(demos: Demos, min_std: float = 1e-6) -> tuple[jax.Array, jax.Array]:
-    """Mean and std of the observations over real steps (padding excluded), per feature.
+STD_OFFSET = 1e-3  # added to the experts' std of each feature (expert_stats)
+
+
+def expert_stats(demos: Demos) -> tuple[np.ndarray, np.ndarray]:
+    """Mean and std of the observations over real steps (padding excluded), per feature: what the
+    classifier normalises the expert's and the policy's steps by (`train.expert_data`).
 
     Returns:
-      `(mean [observation_size], std [observation_size])` float32; `std` is floored at `min_std` so
-      that `(obs - mean) / std` is safe for constant features (pass 0 for the raw std). Jittable.
+      `(mean [observation_size], std [observation_size])` float32 numpy; `std` is the population std
+      plus `STD_OFFSET` (1e-3), so a feature the experts hold (nearly) constant is scaled by at most
+      1,000, not blown up where the policy's steps vary in it.
     """
-    obs = jnp.asarray(demos.obs, dtype=jnp.float32)  # [K, T, D]
-    mask = jnp.asarray(demos.mask, dtype=jnp.float32)[..., None]  # [K, T, 1]
-    count = jnp.sum(mask)
-    mean = jnp.sum(obs * mask, axis=(0, 1)) / count
-    var = jnp.sum(jnp.square(obs - mean) * mask, axis=(0, 1)) / count  # two passes: no cancellation
-    return mean, jnp.maximum(jnp.sqrt(var), min_std)
+    obs = np.asarray(demos.obs, np.float32)[np.asarray(demos.mask, bool)]  # [real steps, D]
+    return obs.mean(axis=0), obs.std(axis=0) + STD_OFFSET
+

@@ -188,6 +188,13 @@ def normalized_table(results) -> str:
     return "\n".join(lines)
 
 
+def mean_reached(iterations) -> tuple[float | None, int]:
+    """Of per-seed iterations to a fraction of the expert (`train.convergence`, -1: never), the mean
+    over the seeds that reached it and how many did; `(None, 0)` if none did."""
+    reached = [i for i in iterations if i >= 0]
+    return (sum(reached) / len(reached) if reached else None), len(reached)
+
+
 def efficiency_table(results) -> str:
     """Section 4.3: iterations to 90% of the expert (mean over the seeds that reach it) and s per iteration."""
     lines = ["| task | method | iterations to 90% (seeds reaching) | s / iteration | vs. without SIMILE |",
@@ -197,9 +204,9 @@ def efficiency_table(results) -> str:
             s = results.get((t, m))
             if s is None or "convergence" not in s:
                 continue
-            its = [i for i in s["convergence"]["iterations_to_90"] if i >= 0]
-            reach = f"{np.mean(its):.0f} ({len(its)}/{len(s['convergence']['iterations_to_90'])})" if its else \
-                f"never (0/{len(s['convergence']['iterations_to_90'])})"
+            per_seed = s["convergence"]["iterations_to_90"]
+            mean, reached = mean_reached(per_seed)
+            reach = f"{mean:.0f} ({reached}/{len(per_seed)})" if reached else f"never (0/{len(per_seed)})"
             base = results.get((t, m.removesuffix("+simile"))) if m.endswith("+simile") else None
             ratio, seconds = "", s.get("seconds_per_iteration")  # None: no chunk timed (resumed after it finished)
             if seconds and base is not None and base.get("seconds_per_iteration"):

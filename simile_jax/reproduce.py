@@ -25,7 +25,7 @@ import time
 import tomllib
 from pathlib import Path
 
-from simile_jax import assets, checkpoint, checks, data, envs, methods, runner, train
+from simile_jax import assets, checkpoint, checks, data, envs, methods, report, runner, train
 
 DEFAULT_GRID = Path(__file__).resolve().parent.parent / "experiments" / "table1.toml"
 SECTIONS = ("full", "ablation", "quick", "hidden", "hidden_mjx", "mjx_cpu")
@@ -230,14 +230,13 @@ def _write_index(root: Path, runs: list[dict]) -> None:
         writer.writeheader()
         for r in runs:
             s = r["summary"]
-            conv = s.get("convergence", {}).get("iterations_to_90", [])
-            reached = [i for i in conv if i >= 0]
+            reached_mean, _ = report.mean_reached(s.get("convergence", {}).get("iterations_to_90", []))
             norm = s.get("normalized_score", {})
             writer.writerow({"task": r["task"], "method": r["method"], "seeds": r["seeds"],
                              "return_mean": s["final_return"]["mean"],
                              "return_std_over_seeds": s["final_return"]["std"],
                              "normalized_mean": norm.get("mean", ""), "normalized_std": norm.get("std", ""),
-                             "iterations_to_90_mean": sum(reached) / len(reached) if reached else "",
+                             "iterations_to_90_mean": "" if reached_mean is None else reached_mean,
                              "seconds_per_iteration": s.get("seconds_per_iteration", ""),
                              "wall_seconds": s["wall_seconds"], "path": r["path"]})
 

@@ -570,13 +570,9 @@ def _steady_seconds_per_iteration(chunk_seconds, config: train.TrainConfig, chun
 def convergence(metrics, config: train.TrainConfig) -> dict:
     """First evaluated iteration reaching 90% / 95% of the expert's normalised score, per seed (-1: never)."""
     ev = metrics["eval"]
-    out = {}
-    for frac in (0.9, 0.95):
-        its = jax.vmap(lambda r, i, f=frac: train.iterations_to_fraction(
-            r, i, f, config.expert_score, config.random_score))(jnp.asarray(ev["eval/return_mean"]),
-                                                                 jnp.asarray(ev["eval/iteration"]))
-        out[f"iterations_to_{int(frac * 100)}"] = [int(v) for v in np.asarray(its)]
-    return out
+    its = train.convergence(jnp.asarray(ev["eval/return_mean"]), jnp.asarray(ev["eval/iteration"]),
+                            config.expert_score, config.random_score)
+    return {name: [int(v) for v in np.asarray(x)] for name, x in its.items()}
 
 
 def write_train_csv(path: Path, train_metrics: dict, run_columns: dict) -> None:

@@ -221,10 +221,7 @@ def expert_data(demos, env, held_out_demos=None) -> ExpertData:
     demos = data.check_fits(demos, env, source="expert_data's demos")
     if held_out_demos is not None:
         held_out_demos = data.check_fits(held_out_demos, env, source="expert_data's held_out_demos")
-    mask = np.asarray(demos.mask, bool)
-    obs = np.asarray(demos.obs, np.float32)
-    mean = obs[mask].mean(axis=0)
-    std = obs[mask].std(axis=0) + 1e-3
+    mean, std = data.expert_stats(demos)
 
     def stream(d):
         obs, actions, reset = classifier.expert_stream((np.asarray(d.obs, np.float32) - mean) / std, d.actions,
@@ -573,9 +570,26 @@ def normalized_score(returns, expert_score, random_score):
 
 
 def iterations_to_fraction(eval_return, eval_iteration, fraction, expert_score, random_score):
-    """First evaluated iteration whose normalised score reaches `fraction`; -1 if never. Shapes [E]."""
+    """First evaluated iteration whose normalised score reaches `fraction`; -1 if never.
+
+    `eval_return` `[..., E]` (any leading axes, e.g. seeds) and `eval_iteration` `[E]` or alike;
+    returns `[...]`."""
     reached = normalized_score(eval_return, expert_score, random_score) >= fraction
-    return jnp.where(jnp.any(reached), eval_iteration[jnp.argmax(reached)], -1)
+    iteration = jnp.broadcast_to(jnp.asarray(eval_iteration), reached.shape)
+    first = jnp.take_along_axis(iteration, jnp.argmax(reached, axis=-1)[..., None], axis=-1)[..., 0]
+    return jnp.where(jnp.any(reached, axis=-1), first, -1)
+
+
+CONVERGENCE_FRACTIONS = (0.9, 0.95)  # of the expert's normalised score
+
+
+def convergence(eval_return, eval_iteration, expert_score, random_score) -> dict:
+    """The convergence metric: `{"iterations_to_90": ..., "iterations_to_95": ...}`, the first
+    evaluated iteration reaching each of `CONVERGENCE_FRACTIONS` (`iterations_to_fraction`, shapes
+    alike: `[..., E] -> [...]`, -1 if never)."""
+    return {f"iterations_to_{int(f * 100)}": iterations_to_fraction(eval_return, eval_iteration, f, expert_score,
+                                                                     random_score)
+            for f in CONVERGENCE_FRACTIONS}
 
 
 def make_train(config: TrainConfig, env, mesh: jax.sharding.Mesh | None = None):
@@ -593,11 +607,8 @@ def make_train(config: TrainConfig, env, mesh: jax.sharding.Mesh | None = None):
     def train(key, expert: ExpertData | None = None):
         state, metrics = trainer.run(trainer.init(key), config.num_iterations // config.eval_every, expert)
         evals = metrics["eval"]
-        metrics["convergence"] = {
-            f"iterations_to_{int(f * 100)}": iterations_to_fraction(
-                evals["eval/return_mean"], evals["eval/iteration"], f, config.expert_score, config.random_score)
-            for f in (0.9, 0.95)
-        }
+        metrics["convergence"] = convergence(evals["eval/return_mean"], evals["eval/iteration"], config.expert_score,
+                                             config.random_score)
         return state, metrics
 
     return train

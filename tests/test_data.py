@@ -440,13 +440,11 @@ def test_expert_stats_over_real_steps_only():
     demos, (obs_list, _, _) = _random_demos(np.random.default_rng(0), 6, 8, 3, 2, True)
     flat = np.concatenate(obs_list).astype(np.float32)
     mean, std = expert_stats(demos)
+    assert mean.dtype == std.dtype == np.float32
     np.testing.assert_allclose(mean, flat.mean(0), rtol=1e-5, atol=1e-6)
-    np.testing.assert_allclose(std, flat.std(0), rtol=1e-5, atol=1e-6)
-    jit_mean, jit_std = jax.jit(expert_stats)(demos)
-    np.testing.assert_allclose(jit_mean, mean, rtol=1e-6, atol=1e-7)
-    np.testing.assert_allclose(jit_std, std, rtol=1e-6, atol=1e-7)
+    np.testing.assert_allclose(std, flat.std(0) + 1e-3, rtol=1e-5, atol=1e-6)
     constant = demos.replace(obs=np.zeros_like(demos.obs))
-    assert np.all(np.asarray(expert_stats(constant, min_std=1e-3)[1]) == np.float32(1e-3))
+    assert np.all(expert_stats(constant)[1] == np.float32(1e-3))
 
 
 # --------------------------------------------------------------------------------------------------

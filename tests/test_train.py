@@ -188,6 +188,12 @@ def test_iterations_to_fraction():
     assert int(train.iterations_to_fraction(returns, its, 0.9, 200.0, 20.0)) == 30
     assert int(train.iterations_to_fraction(returns, its, 0.95, 200.0, 20.0)) == 40
     assert int(train.iterations_to_fraction(returns[:2], its[:2], 0.9, 200.0, 20.0)) == -1
+    # seeds on a leading axis: each row alone, as `train.convergence` gives them for both fractions
+    seeds = jnp.stack([returns, returns[::-1], jnp.full(5, 20.0)])
+    np.testing.assert_array_equal(train.convergence(seeds, its, 200.0, 20.0)["iterations_to_90"], [30, 10, -1])
+    np.testing.assert_array_equal(train.convergence(seeds, its, 200.0, 20.0)["iterations_to_95"], [40, 10, -1])
+    from simile_jax import report
+    assert report.mean_reached([30, 10, -1]) == (20.0, 2) and report.mean_reached([-1]) == (None, 0)
 
 
 class _PointTask:
