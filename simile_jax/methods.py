@@ -10,49 +10,47 @@ from typing import NamedTuple
 
 from simile_jax import switches
 
+# Each family's base: its plain method (MLP policy and classifier, no fusion); every variant below is
+# its base with the switches it names changed.
+_GAIL = dict(method="gail", policy="mlp", classifier="mlp", fusion="none")
+_IRL = {**_GAIL, "method": "irl"}
+_RL = {**_GAIL, "method": "rl"}
+_SIMILE = dict(policy="lstm", classifier="lstm", fusion="adaboost")  # the switches SIMILE turns on
+
 METHOD_SWITCHES: dict[str, dict] = {
-    "gail": dict(method="gail", policy="mlp", classifier="mlp", fusion="none"),
-    "gail+simile": dict(method="gail", policy="lstm", classifier="lstm", fusion="adaboost"),
-    "irl": dict(method="irl", policy="mlp", classifier="mlp", fusion="none"),
-    "irl+simile": dict(method="irl", policy="lstm", classifier="lstm", fusion="adaboost"),
+    "gail": _GAIL,
+    "gail+simile": {**_GAIL, **_SIMILE},
+    "irl": _IRL,
+    "irl+simile": {**_IRL, **_SIMILE},
     # SIMILE ablations (report (e)): one part at a time
-    "gail+lstm-policy": dict(method="gail", policy="lstm", classifier="mlp", fusion="none"),
-    "gail+lstm-classifier": dict(method="gail", policy="mlp", classifier="lstm", fusion="none"),
-    "gail+simile-nofusion": dict(method="gail", policy="lstm", classifier="lstm", fusion="none"),
-    "irl+lstm-policy": dict(method="irl", policy="lstm", classifier="mlp", fusion="none"),
-    "irl+lstm-classifier": dict(method="irl", policy="mlp", classifier="lstm", fusion="none"),
-    "irl+simile-nofusion": dict(method="irl", policy="lstm", classifier="lstm", fusion="none"),
+    "gail+lstm-policy": {**_GAIL, "policy": "lstm"},
+    "gail+lstm-classifier": {**_GAIL, "classifier": "lstm"},
+    "gail+simile-nofusion": {**_GAIL, **_SIMILE, "fusion": "none"},
+    "irl+lstm-policy": {**_IRL, "policy": "lstm"},
+    "irl+lstm-classifier": {**_IRL, "classifier": "lstm"},
+    "irl+simile-nofusion": {**_IRL, **_SIMILE, "fusion": "none"},
     # SIMILE whose AdaBoost fusion makes the classifier's loss but leaves the policy's per-step
     # rewards unweighted (TrainConfig.fusion_reward; docs/simile.md)
-    "gail+simile-unweighted": dict(method="gail", policy="lstm", classifier="lstm", fusion="adaboost",
-                                   fusion_reward="uniform"),
-    "irl+simile-unweighted": dict(method="irl", policy="lstm", classifier="lstm", fusion="adaboost",
-                                  fusion_reward="uniform"),
+    "gail+simile-unweighted": {**_GAIL, **_SIMILE, "fusion_reward": "uniform"},
+    "irl+simile-unweighted": {**_IRL, **_SIMILE, "fusion_reward": "uniform"},
     # other readings of SIMILE (issue 38, docs/simile.md), one switch each: alphas that do not depend
     # on the order of the window's steps (TrainConfig.fusion_alphas), ...
-    "gail+simile-order-free": dict(method="gail", policy="lstm", classifier="lstm", fusion="adaboost",
-                                   fusion_alphas="independent"),
-    "gail+simile-greedy": dict(method="gail", policy="lstm", classifier="lstm", fusion="adaboost",
-                               fusion_alphas="greedy"),
-    "irl+simile-order-free": dict(method="irl", policy="lstm", classifier="lstm", fusion="adaboost",
-                                  fusion_alphas="independent"),
+    "gail+simile-order-free": {**_GAIL, **_SIMILE, "fusion_alphas": "independent"},
+    "gail+simile-greedy": {**_GAIL, **_SIMILE, "fusion_alphas": "greedy"},
+    "irl+simile-order-free": {**_IRL, **_SIMILE, "fusion_alphas": "independent"},
     # ... the policy's reward scored before the classifier's update, as GAIL's code does
     # (TrainConfig.reward_timing), ...
-    "gail+simile-reward-first": dict(method="gail", policy="lstm", classifier="lstm", fusion="adaboost",
-                                     reward_timing="before-update"),
+    "gail+simile-reward-first": {**_GAIL, **_SIMILE, "reward_timing": "before-update"},
     # ... and the LSTM policy without a_{t-1} (TrainConfig.policy_prev_action)
-    "gail+simile-no-prev-action": dict(method="gail", policy="lstm", classifier="lstm", fusion="adaboost",
-                                       policy_prev_action=False),
-    "gail+lstm-policy-no-prev-action": dict(method="gail", policy="lstm", classifier="mlp", fusion="none",
-                                            policy_prev_action=False),
+    "gail+simile-no-prev-action": {**_GAIL, **_SIMILE, "policy_prev_action": False},
+    "gail+lstm-policy-no-prev-action": {**_GAIL, "policy": "lstm", "policy_prev_action": False},
 }
 # TRPO on the true reward, MLP or LSTM policy (experts; the policy's learning or cost alone, without
 # a classifier): for sweeps and benchmarks, not imitation methods, so not in METHOD_NAMES
 RL_SWITCHES: dict[str, dict] = {
-    "rl": dict(method="rl", policy="mlp", classifier="mlp", fusion="none"),
-    "rl+lstm": dict(method="rl", policy="lstm", classifier="mlp", fusion="none"),
-    "rl+lstm-no-prev-action": dict(method="rl", policy="lstm", classifier="mlp", fusion="none",
-                                   policy_prev_action=False),
+    "rl": _RL,
+    "rl+lstm": {**_RL, "policy": "lstm"},
+    "rl+lstm-no-prev-action": {**_RL, "policy": "lstm", "policy_prev_action": False},
 }
 TABLE1_METHODS = ("bc", "irl", "irl+simile", "gail", "gail+simile")
 METHOD_NAMES = ("bc", "bc+simile") + tuple(METHOD_SWITCHES)
