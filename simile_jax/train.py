@@ -356,12 +356,13 @@ def make_trainer(config: TrainConfig, env, mesh: jax.sharding.Mesh | None = None
     if cfg.method != "rl":
         net = networks.make_classifier(cfg.classifier, env.observation_size, env.action_size, env.discrete,
                                        cfg.hidden_size, cfg.lstm_unroll)
-        switches = dict(window=W, optimizer=classifier_opt, num_steps=cfg.classifier_steps, fusion=cfg.fusion,
-                        fusion_alphas=cfg.fusion_alphas, fusion_reward=cfg.fusion_reward, reward_form=cfg.reward_form)
+        learner_args = dict(window=W, optimizer=classifier_opt, num_steps=cfg.classifier_steps, fusion=cfg.fusion,
+                            fusion_alphas=cfg.fusion_alphas, fusion_reward=cfg.fusion_reward,
+                            reward_form=cfg.reward_form)
         if cfg.method == "gail":
-            learner = classifier.make_gail(net, **switches)
+            learner = classifier.make_gail(net, **learner_args)
         else:
-            learner = classifier.make_irl(net, **switches, r_max=cfg.r_max)
+            learner = classifier.make_irl(net, **learner_args, r_max=cfg.r_max)
 
     def init(key):
         key_policy, key_value, key_classifier, key_env, key_run = jax.random.split(key, 5)
@@ -427,7 +428,7 @@ def make_trainer(config: TrainConfig, env, mesh: jax.sharding.Mesh | None = None
 
         with jax.named_scope("trpo"):
             batch = objective.PolicyBatch(start_state.carry, obs_n, traj.prev_action, traj.reset, traj.action,
-                                               traj.log_prob, jax.lax.stop_gradient(traj.dist_params), adv_n)
+                                          traj.log_prob, jax.lax.stop_gradient(traj.dist_params), adv_n)
             policy_params, info = policy_step(state.policy_params, batch, jax.random.fold_in(key_value, 1))
         with jax.named_scope("value_fit"):
             value_params, value_opt_state, value_loss = trpo.value_regression(
