@@ -274,7 +274,7 @@ def test_save_failure_leaves_old_file_and_no_temporary(tmp_path, monkeypatch):
     def broken(*args, **kwargs):
         raise OSError("disk full")
 
-    monkeypatch.setattr(data.np, "savez_compressed", broken)
+    monkeypatch.setattr(np, "savez_compressed", broken)
     with pytest.raises(OSError, match="disk full"):
         save_demos(path, demos, overwrite=True)
     assert _snapshot(path) == before
