@@ -38,8 +38,6 @@ import shlex
 import signal
 import sys
 import threading
-import time
-import warnings
 from pathlib import Path
 from typing import get_args
 
@@ -65,7 +63,7 @@ class _Session:
     Ctrl-C: the first, once a chunk has finished in a run that checkpoints (`waits`), asks the run to stop
     at the end of its chunk (`should_stop`), where it is checkpointed; otherwise, or the second time, it
     stops at once (KeyboardInterrupt). `on_first_chunk` callables run after the first chunk of a run
-    (`runner.OutputFolder.commit`).
+    (`outputs.OutputFolder.commit`).
     """
 
     def __init__(self, bar: bool):
@@ -239,6 +237,8 @@ def _build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"simile-jax {simile_jax.__version__}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
+    with_backend = []
+
     def command(name, help):
         p = sub.add_parser(name, help=help, description=help, formatter_class=_HelpFormatter)
         if name != "report":
@@ -246,6 +246,8 @@ def _build_parser() -> argparse.ArgumentParser:
                            help=f"do not use JAX's persistent compilation cache (default: on, in {cache_dir()} "
                                 f"unless JAX_COMPILATION_CACHE_DIR names another; a second run of the same program "
                                 f"skips most of its compile)")
+        if name not in ("reproduce", "report"):  # the commands of one --env
+            with_backend.append(p)
         return p
 
     p = command("compare", "the main job: BC, IRL, IRL+SIMILE, GAIL, GAIL+SIMILE beside Table 1")
@@ -258,7 +260,6 @@ def _build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default=None, help="write each method's results under this folder (default: none)")
     p.add_argument("--overwrite", action="store_true",
                    help="replace what --out holds (kept until the new results are written)")
-    _backend_option(p)
 
     p = command("expert", "train an expert by TRPO on the true reward")
     p.add_argument("--env", required=True, help=TASKS_HELP.format(tasks=tasks))
@@ -279,7 +280,6 @@ def _build_parser() -> argparse.ArgumentParser:
     p.add_argument("--max-kl", type=_positive_float, default=0.01, help="TRPO KL bound per iteration")
     _checkpoint_options(p)
     _devices_option(p)
-    _backend_option(p)
 
     p = command("eval", "true return of a saved policy")
     p.add_argument("--policy", required=True, help="a policy folder (policy.json), e.g. OUT/policies/seed_0")
@@ -294,7 +294,6 @@ def _build_parser() -> argparse.ArgumentParser:
                         "'{\"include_cfrc_ext_in_observation\": false}' for Ant-v5")
     p.add_argument("--seed", type=_non_negative_int, default=0, help="PRNG seed (and gymnasium's reset seeds)")
     p.add_argument("--deterministic", action="store_true", help="take the mode, not a sample")
-    _backend_option(p)
 
     p = command("demos", "sample expert demonstrations")
     p.add_argument("--env", required=True, help=TASKS_HELP.format(tasks=tasks))
@@ -304,7 +303,6 @@ def _build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="the demonstrations file to write (.npz, docs/demos-format.md)")
     p.add_argument("--seed", type=_non_negative_int, default=0, help="PRNG seed")
     p.add_argument("--overwrite", action="store_true", help="replace --out if it exists")
-    _backend_option(p)
 
     p = command("train", "imitate demonstrations with GAIL, IRL or BC")
     p.add_argument("--env", required=True, help=TASKS_HELP.format(tasks=tasks))
@@ -342,7 +340,6 @@ def _build_parser() -> argparse.ArgumentParser:
                    help="replace the run --out holds, as a whole (kept until the new run's first chunk is written)")
     _checkpoint_options(p)
     _devices_option(p)
-    _backend_option(p)
 
     p = command("reproduce", "run the grid of Table 1 (tasks x methods x seeds) into one results folder")
     p.add_argument("--out", default="results", help="results folder; run again to resume where it stopped")
@@ -369,6 +366,8 @@ def _build_parser() -> argparse.ArgumentParser:
     p = command("report", "markdown report with figures of a `reproduce` results folder")
     p.add_argument("results", help="results folder of `simile-jax reproduce`")
     p.add_argument("--out", default=None, help="markdown file (default RESULTS/REPORT.md)")
+    for p in with_backend:  # added last, so that it ends each command's options
+        _backend_option(p)
     return parser
 
 
@@ -461,12 +460,12 @@ def _check_iterations(iterations: int | None, eval_every: int, flag: str) -> Non
 
 
 def _checked_config(task: str, method: str, env, demos, overrides: dict):
-    """The run's TrainConfig (`runner.config_for`), validated before anything is written; UsageError
-    naming the field otherwise."""
-    from simile_jax import runner, train
+    """The run's TrainConfig (`configs.config_for`, as `runner.train_imitation` assembles it), validated before
+    anything is written; UsageError naming the field otherwise."""
+    from simile_jax import configs, train
 
     try:
-        config = runner.config_for(task, method, env, demos, **overrides)
+        config = configs.config_for(task, method, env, demos, **overrides)
         train.validate_config(config)
     except (TypeError, ValueError) as err:
         raise UsageError(f"{method} on {task}: {err}") from None
@@ -474,10 +473,7 @@ def _checked_config(task: str, method: str, env, demos, overrides: dict):
 
 
 def cmd_expert(args) -> None:
-    import jax
-    import numpy as np
-
-    from simile_jax import envs, expert, methods, networks, policy_io, rollout, runner, train
+    from simile_jax import configs, envs, outputs, runner
 
     out = Path(args.out)
     if out.exists() and not out.is_dir():
@@ -494,127 +490,38 @@ def cmd_expert(args) -> None:
     eval_env = envs.make(args.env, backend=args.backend)
     train_env = envs.make(args.env, backend=args.backend,
                           **({"episode_length": args.episode_length} if args.episode_length else {}))
-    defaults = methods.TASK_DEFAULTS[args.env]
-    iterations = args.iterations or defaults.expert_iterations
-    eval_every = args.eval_every or max(1, min(10, iterations))
-    iterations = -(-iterations // eval_every) * eval_every
-    config = train.TrainConfig(method="rl", policy=args.policy, num_envs=args.num_envs or defaults.num_envs,
-                               rollout_length=args.rollout_length or defaults.rollout_length,
-                               num_iterations=iterations, eval_every=eval_every, max_kl=args.max_kl)
+    config = configs.expert_config(args.env, policy=args.policy, num_iterations=args.iterations,
+                                   num_envs=args.num_envs, rollout_length=args.rollout_length,
+                                   eval_every=args.eval_every, max_kl=args.max_kl)
     mesh = _check_devices(args, config.num_envs)
     directory = _checkpoint_dir(args, out, "an expert")
-    runner.writable_folder(out)
+    outputs.writable_folder(out)
     session = args.session
     session.waits = directory is not None
-    session.log(f"expert: TRPO on the true reward of {args.env}, {iterations} iterations of "
-                f"{config.num_envs} x {config.rollout_length} steps")
-    t0 = time.time()
-    state, metrics = runner.run_training(config, train_env, None, seeds=1, seed=args.seed, checkpoint_dir=directory,
-                                         checkpoint_every=args.checkpoint_every or 1, resume=args.resume,
-                                         devices=mesh, max_seconds=args.max_seconds,
-                                         checkpoint_envs=args.checkpoint_envs, log=session.log,
-                                         progress_fn=session.progress, should_stop=session.should_stop)
-    if session.should_stop():
-        done = int(np.asarray(metrics["eval"]["eval/iteration"])[0, -1])
-        if done < iterations:
-            raise Interrupted(f"stopped at iteration {done}/{iterations}")
-    state = jax.tree.map(lambda x: x[0], state)
-    iterations_done = np.shape(metrics["eval"]["eval/return_mean"])[1] * eval_every
-    policy = networks.make_policy(args.policy, eval_env.observation_size, eval_env.action_size, eval_env.discrete,
-                                  config.hidden_size)
-    returns = np.asarray(jax.jit(lambda p, s, k: rollout.evaluate(eval_env, policy, p, s, k, args.eval_episodes))(
-        state.policy_params, state.obs_stats, jax.random.key(args.seed + 1)))
-    rand_mean, rand_std = expert.random_score(eval_env, jax.random.key(args.seed + 2))
-    evaluation = {"task": args.env, "episodes": args.eval_episodes, "return_mean": float(returns.mean()),
-                  "return_std": float(returns.std()), "random_return_mean": rand_mean,
-                  "random_return_std": rand_std, **_backend_entry(eval_env),
-                  "train_episode_length": train_env.episode_length,
-                  "iterations": iterations_done, "iterations_planned": iterations, "num_envs": config.num_envs,
-                  "rollout_length": config.rollout_length, "max_kl": args.max_kl,
-                  "eval_curve": {"iterations": [eval_every * (i + 1) for i in range(iterations_done // eval_every)],
-                                 "return_mean": [float(x) for x in metrics["eval"]["eval/return_mean"][0]]},
-                  "wall_seconds": time.time() - t0,  # of this call; "calls": every call's, earlier ones included
-                  "calls": metrics["calls"],
-                  "environment": runner.environment_info()}
-    policy_io.save_policy(out, state.policy_params, state.obs_stats, task=args.env, kind=args.policy,
-                          hidden_size=config.hidden_size, observation_size=eval_env.observation_size,
-                          action_size=eval_env.action_size, discrete=eval_env.discrete,
-                          extra={"trained_by": "trpo", "iterations": iterations_done, "max_kl": args.max_kl},
-                          overwrite=args.resume)
-    (out / "evaluation.json").write_text(json.dumps(evaluation, indent=2))
+    evaluation = runner.train_expert(args.env, config, train_env, eval_env, out, seed=args.seed,
+                                     eval_episodes=args.eval_episodes, log=session.log, checkpoint_dir=directory,
+                                     checkpoint_every=args.checkpoint_every or 1, resume=args.resume, devices=mesh,
+                                     max_seconds=args.max_seconds, checkpoint_envs=args.checkpoint_envs,
+                                     progress_fn=session.progress, should_stop=session.should_stop)
+    if not evaluation.get("finished", True):
+        raise Interrupted(f"stopped at iteration {evaluation['iterations_done']}/{evaluation['iterations_planned']}")
     print(json.dumps({k: evaluation[k] for k in ("task", "episodes", "return_mean", "return_std")}))
 
 
-def evaluate_in_gymnasium(policy, params, obs_stats, meta: dict, env_id: str, episodes: int, seed: int,
-                          max_steps=None, deterministic=False, gym_kwargs=None):
-    """True returns of the policy in gymnasium's own environment `env_id` (numpy loop); `meta` is the
-    policy's policy.json (its observation and action sizes must match the env's spaces). `gym_kwargs`
-    go to `gymnasium.make`."""
-    import gymnasium
-    import jax
-    import jax.numpy as jnp
-    import numpy as np
+def __getattr__(name):
+    """`cli.evaluate_in_gymnasium`, where it was before it moved to `envs.gym_native` (imported when asked for:
+    the command line starts without jax)."""
+    if name == "evaluate_in_gymnasium":
+        from simile_jax.envs import gym_native
 
-    from simile_jax import normalizer
-
-    kwargs = dict(gym_kwargs or {})
-    if max_steps:
-        kwargs["max_episode_steps"] = max_steps
-    # gymnasium warns before it refuses an old version (Hopper-v0): held back so that a refusal stays
-    # one line, shown when the env is made.
-    with warnings.catch_warnings(record=True) as held:
-        try:
-            genv = gymnasium.make(env_id, **kwargs)
-        except (gymnasium.error.DependencyNotInstalled, ImportError) as err:
-            # gymnasium's MuJoCo tasks import imageio (for rendering) at once: without it, a ModuleNotFoundError
-            raise UsageError(f"gymnasium:{env_id} needs packages that are not installed ({err}); "
-                             f"install them with `pip install 'simile-jax[gymnasium-mujoco]'`") from None
-        except gymnasium.error.Error as err:
-            raise UsageError(f"gymnasium cannot make {env_id!r}: {err}") from None
-        except TypeError as err:  # a keyword the env does not take
-            raise UsageError(f"gymnasium cannot make {env_id!r} with --gym-kwargs {json.dumps(gym_kwargs)}: "
-                             f"{err}") from None
-    for w in held:
-        warnings.showwarning(w.message, w.category, w.filename, w.lineno)
-    obs_size, action_size, discrete = meta["observation_size"], meta["action_size"], policy.distribution.discrete
-    space = genv.action_space
-    if discrete:
-        act_ok = isinstance(space, gymnasium.spaces.Discrete) and space.n == action_size
-    else:
-        act_ok = isinstance(space, gymnasium.spaces.Box) and space.shape == (action_size,)
-    if genv.observation_space.shape != (obs_size,) or not act_ok:
-        genv.close()
-        raise UsageError(f"the policy sees {obs_size} observations and has {action_size} "
-                         f"{'discrete' if discrete else 'continuous'} actions; gymnasium:{env_id} has observations "
-                         f"of shape {genv.observation_space.shape} and actions {space}")
-    step = jax.jit(policy.step)
-    key = jax.random.key(seed)
-    returns = []
-    for episode in range(episodes):
-        obs, _ = genv.reset(seed=seed + episode)
-        carry = policy.initial_carry(1)
-        prev = jnp.zeros((1,), jnp.int32) if discrete else jnp.zeros((1,) + genv.action_space.shape, jnp.float32)
-        reset = jnp.ones((1,))
-        total, finished = 0.0, False
-        while not finished:
-            key, key_act = jax.random.split(key)
-            x = normalizer.normalize(obs_stats, jnp.asarray(obs, jnp.float32)[None])
-            carry, dist_params = step(params, carry, x, prev, reset)
-            action = policy.distribution.mode(dist_params) if deterministic else \
-                policy.distribution.sample(key_act, dist_params)
-            act = int(action[0]) if discrete else np.clip(np.asarray(action[0]), -1, 1)
-            obs, reward, terminated, truncated, _ = genv.step(act)
-            total += float(reward)
-            finished = terminated or truncated
-            prev, reset = action, jnp.zeros((1,))
-        returns.append(total)
-    return np.asarray(returns)
+        return gym_native.evaluate_in_gymnasium
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def _backend_entry(env) -> dict:
-    from simile_jax import runner
+    from simile_jax import outputs
 
-    return {} if env is None else runner.backend_entry(env)
+    return {} if env is None else outputs.backend_entry(env)
 
 
 def cmd_eval(args) -> None:
@@ -622,6 +529,7 @@ def cmd_eval(args) -> None:
     import numpy as np
 
     from simile_jax import envs, policy_io, rollout
+    from simile_jax.envs import gym_native
 
     policy, params, stats, meta = policy_io.load_policy(args.policy)
     env = None
@@ -629,8 +537,8 @@ def cmd_eval(args) -> None:
         if args.backend is not None:
             raise UsageError("--backend applies to our MuJoCo tasks, not to gymnasium:ENV_ID")
         env_id = args.env.split(":", 1)[1]
-        returns = evaluate_in_gymnasium(policy, params, stats, meta, env_id, args.episodes, args.seed, args.max_steps,
-                                        args.deterministic, args.gym_kwargs)
+        returns = gym_native.evaluate_in_gymnasium(policy, params, stats, meta, env_id, args.episodes, args.seed,
+                                                   args.max_steps, args.deterministic, args.gym_kwargs)
     else:
         if args.gym_kwargs is not None:
             raise UsageError("--gym-kwargs applies to gymnasium:ENV_ID only")
@@ -647,14 +555,14 @@ def cmd_eval(args) -> None:
 def cmd_demos(args) -> None:
     import jax
 
-    from simile_jax import data, envs, expert, policy_io, runner
+    from simile_jax import data, envs, expert, outputs, policy_io
 
     out = Path(args.out)
     if out.is_dir():
         raise UsageError(f"--out {out} is a folder; name a file (such as {out / (args.env + '.npz')})")
     if out.exists() and not args.overwrite:
         raise UsageError(f"{out} exists; pass --overwrite to replace it or choose another --out")
-    runner.writable_folder(out.parent)  # before the sampling, which takes seconds to minutes
+    outputs.writable_folder(out.parent)  # before the sampling, which takes seconds to minutes
     env = envs.make(args.env, backend=args.backend)
     full = envs.full_env(env)  # a partially observed task's expert acts on the full state
     policy, params, stats, meta = policy_io.load_policy(args.expert, task=full.name)
@@ -727,33 +635,33 @@ def cmd_train(args) -> None:
 
 
 def _output_folder(args, out: Path):
-    """`runner.OutputFolder` of a new run in `out` (--overwrite replaces the old one as a whole), committed after
+    """`outputs.OutputFolder` of a new run in `out` (--overwrite replaces the old one as a whole), committed after
     the run's first chunk; kept on `args` for the Ctrl-C message."""
-    from simile_jax import runner
+    from simile_jax import outputs
 
-    folder = runner.OutputFolder(out, getattr(args, "overwrite", False))
+    folder = outputs.OutputFolder(out, getattr(args, "overwrite", False))
     args.output_folder = folder
     args.session.on_first_chunk.append(folder.commit)
     return folder
 
 
 class _writable:
-    """A context that checks, on entry, that files can be written in `folder` (`runner.writable_folder`)."""
+    """A context that checks, on entry, that files can be written in `folder` (`outputs.writable_folder`)."""
 
     def __init__(self, folder):
         self.folder = folder
 
     def __enter__(self):
-        from simile_jax import runner
+        from simile_jax import outputs
 
-        return runner.writable_folder(self.folder)
+        return outputs.writable_folder(self.folder)
 
     def __exit__(self, *exc):
         return None
 
 
 def cmd_compare(args) -> None:
-    from simile_jax import assets, envs, methods, report, runner, train
+    from simile_jax import assets, envs, methods, outputs, report, runner, train
 
     env = envs.make(args.env, backend=args.backend)
     demos = _load_demos(args.demos or assets.demos_path(args.env), env)
@@ -767,7 +675,7 @@ def cmd_compare(args) -> None:
             _checked_config(args.env, m, env, demos, {"num_iterations": args.iterations})
     root = Path(args.out) if args.out else None
     log = args.session.log
-    with runner.OutputFolder(root, args.overwrite) if root else contextlib.nullcontext():
+    with outputs.OutputFolder(root, args.overwrite) if root else contextlib.nullcontext():
         log(f"compare on {args.env}: {', '.join(chosen)}; {args.seeds} seeds each, vmapped in one program")
         results = {}
         for m in chosen:
@@ -790,9 +698,9 @@ def cmd_reproduce(args) -> None:
 
     grid = reproduce.load_grid(Path(args.grid) if args.grid else reproduce.DEFAULT_GRID, args.section)
     grid = reproduce.select(grid, args.tasks, args.methods, args.seeds)
-    from simile_jax import runner
+    from simile_jax import outputs
 
-    runner.writable_folder(args.out)
+    outputs.writable_folder(args.out)
     args.session.log(f"reproduce [{args.section}] into {args.out}: {', '.join(grid.tasks)} x "
                      f"{', '.join(grid.methods)}")
     runs = reproduce.reproduce(grid, Path(args.out), Path(args.demos_dir) if args.demos_dir else None, args.seed,
@@ -803,11 +711,11 @@ def cmd_reproduce(args) -> None:
 
 
 def cmd_report(args) -> None:
-    from simile_jax import report, runner
+    from simile_jax import outputs, report
 
     target = Path(args.out) if args.out else Path(args.results) / "REPORT.md"
     if not target.is_dir() and Path(args.results).is_dir():
-        runner.writable_folder(target.parent)
+        outputs.writable_folder(target.parent)
     print(f"wrote {report.write_report(Path(args.results), Path(args.out) if args.out else None)}")
 
 

@@ -25,7 +25,7 @@ import time
 import tomllib
 from pathlib import Path
 
-from simile_jax import assets, checkpoint, checks, data, envs, methods, report, runner, train
+from simile_jax import assets, checkpoint, checks, configs, data, envs, methods, report, runner, train
 
 DEFAULT_GRID = Path(__file__).resolve().parent.parent / "experiments" / "table1.toml"
 SECTIONS = ("full", "ablation", "quick", "hidden", "hidden_mjx", "mjx_cpu")
@@ -129,7 +129,7 @@ def _check_configs(grid: Grid, where: str) -> None:
             if m.startswith("bc"):
                 continue
             try:
-                train.validate_config(runner.config_for(t, m, None, None, **config_overrides(grid, t)))
+                train.validate_config(configs.config_for(t, m, None, None, **config_overrides(grid, t)))
             except ValueError as err:
                 raise ValueError(f"{where}: {t} / {m}: {err}") from None
 

@@ -1,12 +1,15 @@
 """gymnasium's own environments: record demonstrations in one (`from_gymnasium`, also
-`simile_jax.data.from_gymnasium`).
+`simile_jax.data.from_gymnasium`), or measure a saved policy's true return in one (`evaluate_in_gymnasium`,
+what `simile-jax eval --env gymnasium:ENV_ID` runs).
 
 The other direction, a gymnasium view of one of our environments, is `gym_adapter.to_gymnasium`.
-gymnasium is imported when `from_gymnasium` is called, not with this module.
+gymnasium is imported when these functions are called, not with this module.
 """
 
 from __future__ import annotations
 
+import json
+import warnings
 from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
@@ -132,3 +135,69 @@ def _check_policy_action(action: Any, discrete: bool, action_size: int) -> Any:
     if not np.isfinite(a).all():
         raise ValueError(f"from_gymnasium: policy_fn returned a non-finite action {a}")
     return a
+
+
+def evaluate_in_gymnasium(policy, params, obs_stats, meta: dict, env_id: str, episodes: int, seed: int,
+                          max_steps=None, deterministic=False, gym_kwargs=None):
+    """True returns of the policy in gymnasium's own environment `env_id` (numpy loop); `meta` is the
+    policy's policy.json (its observation and action sizes must match the env's spaces). `gym_kwargs`
+    go to `gymnasium.make`. ValueError (one line) if gymnasium cannot make the env, or its spaces are not the
+    policy's."""
+    import gymnasium
+    import jax
+    import jax.numpy as jnp
+
+    from simile_jax import normalizer
+
+    kwargs = dict(gym_kwargs or {})
+    if max_steps:
+        kwargs["max_episode_steps"] = max_steps
+    # gymnasium warns before it refuses an old version (Hopper-v0): held back so that a refusal stays
+    # one line, shown when the env is made.
+    with warnings.catch_warnings(record=True) as held:
+        try:
+            genv = gymnasium.make(env_id, **kwargs)
+        except (gymnasium.error.DependencyNotInstalled, ImportError) as err:
+            # gymnasium's MuJoCo tasks import imageio (for rendering) at once: without it, a ModuleNotFoundError
+            raise ValueError(f"gymnasium:{env_id} needs packages that are not installed ({err}); "
+                             f"install them with `pip install 'simile-jax[gymnasium-mujoco]'`") from None
+        except gymnasium.error.Error as err:
+            raise ValueError(f"gymnasium cannot make {env_id!r}: {err}") from None
+        except TypeError as err:  # a keyword the env does not take
+            raise ValueError(f"gymnasium cannot make {env_id!r} with --gym-kwargs {json.dumps(gym_kwargs)}: "
+                             f"{err}") from None
+    for w in held:
+        warnings.showwarning(w.message, w.category, w.filename, w.lineno)
+    obs_size, action_size, discrete = meta["observation_size"], meta["action_size"], policy.distribution.discrete
+    space = genv.action_space
+    if discrete:
+        act_ok = isinstance(space, gymnasium.spaces.Discrete) and space.n == action_size
+    else:
+        act_ok = isinstance(space, gymnasium.spaces.Box) and space.shape == (action_size,)
+    if genv.observation_space.shape != (obs_size,) or not act_ok:
+        genv.close()
+        raise ValueError(f"the policy sees {obs_size} observations and has {action_size} "
+                         f"{'discrete' if discrete else 'continuous'} actions; gymnasium:{env_id} has observations "
+                         f"of shape {genv.observation_space.shape} and actions {space}")
+    step = jax.jit(policy.step)
+    key = jax.random.key(seed)
+    returns = []
+    for episode in range(episodes):
+        obs, _ = genv.reset(seed=seed + episode)
+        carry = policy.initial_carry(1)
+        prev = jnp.zeros((1,), jnp.int32) if discrete else jnp.zeros((1,) + genv.action_space.shape, jnp.float32)
+        reset = jnp.ones((1,))
+        total, finished = 0.0, False
+        while not finished:
+            key, key_act = jax.random.split(key)
+            x = normalizer.normalize(obs_stats, jnp.asarray(obs, jnp.float32)[None])
+            carry, dist_params = step(params, carry, x, prev, reset)
+            action = policy.distribution.mode(dist_params) if deterministic else \
+                policy.distribution.sample(key_act, dist_params)
+            act = int(action[0]) if discrete else np.clip(np.asarray(action[0]), -1, 1)
+            obs, reward, terminated, truncated, _ = genv.step(act)
+            total += float(reward)
+            finished = terminated or truncated
+            prev, reset = action, jnp.zeros((1,))
+        returns.append(total)
+    return np.asarray(returns)
