@@ -36,7 +36,7 @@ import numpy as np  # noqa: E402
 from jax.experimental import serialize_executable  # noqa: E402
 
 from benchmarks.common import command_line, device_slug, median_seconds, write_results  # noqa: E402
-from simile_jax import assets, data, envs, runner, train  # noqa: E402
+from simile_jax import assets, configs, data, envs, train  # noqa: E402
 
 
 def measure(trainer, state, expert, mode: str, repeats: int) -> tuple[dict, object]:
@@ -87,7 +87,7 @@ def main(argv=None) -> None:
     for method in args.methods:
         for tile in args.tiles:
             demos = shipped.take(np.tile(np.arange(shipped.num_trajectories), tile))  # K x tile
-            config = runner.config_for(args.task, method, env, demos, num_envs=args.num_envs,
+            config = configs.config_for(args.task, method, env, demos, num_envs=args.num_envs,
                                        rollout_length=args.rollout_length, eval_every=1, num_iterations=1,
                                        eval_episodes=4)
             trainer, expert = train.make_trainer(config, env), train.expert_data(demos, env)

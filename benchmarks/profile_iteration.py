@@ -108,14 +108,14 @@ def unattributed_names(trace_events, stages: dict[str, str], top: int = 10) -> l
 def profile(method: str, fisher_fraction: float, args) -> dict:
     import jax
 
-    from simile_jax import assets, data, envs, methods, runner, train
+    from simile_jax import assets, configs, data, envs, methods, train
 
     env = envs.make(args.task)
     demos = None
     if method not in methods.RL_SWITCHES:  # TRPO on the true reward ("rl", "rl+lstm") needs none
         path = args.demos or assets.demos_path(args.task)
         demos, _ = data.train_test_split(data.load_demos(path, task=env))
-    config = runner.config_for(args.task, method, env, demos, num_envs=args.num_envs,
+    config = configs.config_for(args.task, method, env, demos, num_envs=args.num_envs,
                                rollout_length=args.rollout_length, fisher_fraction=fisher_fraction)
     trainer = train.make_trainer(config, env)
     state = jax.jit(trainer.init)(jax.random.key(0))

@@ -17,7 +17,7 @@ Both sides learn from the same expert trajectories (by default all K = 10 of the
 trains on) on the same task: 200-step CartPole (ours in JAX; theirs gymnasium `CartPole-v1`
 with `max_episode_steps=200`), expert return 200, random return from the demo file (20.9).
 Each run is one seed (imitation trains one per process); our methods run with the task
-defaults of `runner.config_for("cartpole", ...)` (100 envs x 50 steps per iteration, 50
+defaults of `configs.config_for("cartpole", ...)` (100 envs x 50 steps per iteration, 50
 iterations) except that the true return is evaluated after every iteration (`--eval-every 1`,
 16 episodes), so that the crossing is resolved to 5,000 env steps on both sides.
 
@@ -121,10 +121,10 @@ def run_ours(method: str, demos, args, seeds: int = 1, fisher_fraction: float = 
     import jax
     import numpy as np
 
-    from simile_jax import envs, runner, train
+    from simile_jax import configs, envs, train
 
     env = envs.make(args.task)
-    config = runner.config_for(args.task, method, env, demos, eval_every=args.eval_every,
+    config = configs.config_for(args.task, method, env, demos, eval_every=args.eval_every,
                                num_iterations=args.iterations, eval_episodes=args.eval_episodes,
                                num_envs=args.num_envs, rollout_length=args.rollout_length,
                                fisher_fraction=fisher_fraction)
@@ -205,7 +205,7 @@ def run_ours(method: str, demos, args, seeds: int = 1, fisher_fraction: float = 
         "caps": {"iterations": config.num_iterations, "max_seconds": args.max_seconds},
         "eval": {"every_iterations": config.eval_every, "every_steps": steps_per_block,
                  "episodes": config.eval_episodes, "deterministic": False},
-        "config": runner.config_dict(config),
+        "config": configs.config_dict(config),
         "curve": curve,
     }
     if seeds == 1:

@@ -33,7 +33,7 @@ import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
-from simile_jax import assets, data, envs, methods, runner, train  # noqa: E402
+from simile_jax import assets, configs, data, envs, methods, outputs, train  # noqa: E402
 
 TRACED = ("gamma", "gae_lambda", "max_kl", "cg_damping", "entropy_coef", "value_lr", "classifier_lr",
           "classifier_weight_decay", "r_max", "init_log_std")
@@ -86,11 +86,11 @@ def main(argv=None):
                  "eval_every": "--eval-every", args.param: "--param/--values"}
     for name in sorted(set(fixed) & set(own_flags)):
         parser.error(f"--set {name}=...: {name} has its own option; use {own_flags[name]}")
-    out = runner.prepare_output(args.out, args.overwrite)
+    out = outputs.prepare_output(args.out, args.overwrite)
     env = envs.make(args.task)
     demos = data.load_demos(args.demos or assets.demos_path(args.task), task=env)
     train_demos, _ = data.train_test_split(demos)
-    config = runner.config_for(args.task, args.method, env, demos, num_iterations=args.num_iterations,
+    config = configs.config_for(args.task, args.method, env, demos, num_iterations=args.num_iterations,
                                num_envs=args.num_envs, eval_every=args.eval_every, **fixed)
 
     def trainer_for(value):
@@ -131,11 +131,11 @@ def main(argv=None):
                "expert_score": config.expert_score, "random_score": config.random_score,
                "std_is_over": "seeds (each seed's return is the mean of its eval_episodes episodes)",
                "wall_seconds": time.time() - start, "results": results,
-               "config": runner.config_dict(config),
-               "command": " ".join(["python3"] + sys.argv), "environment": runner.environment_info()}
+               "config": configs.config_dict(config),
+               "command": " ".join(["python3"] + sys.argv), "environment": outputs.environment_info()}
     (out / "sweep.json").write_text(json.dumps(summary, indent=2))
     train_metrics = {n: np.concatenate([c[n] for c in train_chunks], axis=1) for n in train_chunks[0]}
-    runner.write_train_csv(out / "metrics.csv", train_metrics,
+    outputs.write_train_csv(out / "metrics.csv", train_metrics,
                            {"value": np.repeat(args.values, args.seeds).tolist(),
                             "seed": list(range(args.seeds)) * len(args.values)})
     for r in results:

@@ -19,7 +19,7 @@ def expert_path(task: str) -> Path:
 
 
 def demos_path(task: str) -> Path:
-    """The shipped demonstrations of `task` (data.py format)."""
+    """The shipped demonstrations of `task` (`simile_jax.data` format, docs/demos-format.md)."""
     path = ASSETS / "demos" / f"{task}.npz"
     if not path.exists():
         shipped = sorted(p.stem for p in (ASSETS / "demos").glob("*.npz"))

@@ -57,7 +57,7 @@ class Sequences(flax.struct.PyTreeNode):
 
 
 def to_sequences(demos, stats: normalizer.RunningStats) -> Sequences:
-    """Trajectory-major `Demos` (data.py) as time-major, normalised policy inputs."""
+    """Trajectory-major `Demos` (`simile_jax.data`) as time-major, normalised policy inputs."""
     obs = jnp.swapaxes(normalizer.normalize(stats, jnp.asarray(demos.obs)), 0, 1)
     action = jnp.swapaxes(jnp.asarray(demos.actions), 0, 1)
     prev_action = jnp.concatenate([jnp.zeros_like(action[:1]), action[:-1]], axis=0)

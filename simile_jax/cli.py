@@ -508,16 +508,6 @@ def cmd_expert(args) -> None:
     print(json.dumps({k: evaluation[k] for k in ("task", "episodes", "return_mean", "return_std")}))
 
 
-def __getattr__(name):
-    """`cli.evaluate_in_gymnasium`, where it was before it moved to `envs.gym_native` (imported when asked for:
-    the command line starts without jax)."""
-    if name == "evaluate_in_gymnasium":
-        from simile_jax.envs import gym_native
-
-        return gym_native.evaluate_in_gymnasium
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-
-
 def _backend_entry(env) -> dict:
     from simile_jax import outputs
 

@@ -5,8 +5,7 @@ Library users call `train.make_train` directly; these functions are what the CLI
 experiment grid use: they add progress lines, checkpoints and a time budget, and write their results
 through `outputs` (per-iteration CSV and TensorBoard logs, a final evaluation JSON, a learning-curve
 PNG, the final policies). A run's `TrainConfig` is assembled by `configs`; shifted-dynamics
-evaluation is `shifted`. The names of those modules that lived here before are still importable
-from here (`runner.config_for`, `runner.OutputFolder`, ...).
+evaluation is `shifted`.
 """
 
 from __future__ import annotations
@@ -34,29 +33,6 @@ from simile_jax import (
     shifted,
     train,
 )
-
-# moved to configs, outputs and shifted; importable from here as before
-from simile_jax.configs import config_dict as config_dict
-from simile_jax.configs import config_for as config_for
-from simile_jax.configs import random_score_of as random_score_of
-from simile_jax.outputs import SOURCE_COMMIT as SOURCE_COMMIT
-from simile_jax.outputs import MetricsLog as MetricsLog
-from simile_jax.outputs import OutputError as OutputError
-from simile_jax.outputs import OutputFolder as OutputFolder
-from simile_jax.outputs import backend_entry as backend_entry
-from simile_jax.outputs import device_name as device_name
-from simile_jax.outputs import environment_info as environment_info
-from simile_jax.outputs import join_chunks as join_chunks
-from simile_jax.outputs import plot_curve as plot_curve
-from simile_jax.outputs import prepare_output as prepare_output
-from simile_jax.outputs import save_final_policies as save_final_policies
-from simile_jax.outputs import source_commit as source_commit
-from simile_jax.outputs import writable_folder as writable_folder
-from simile_jax.outputs import write_metrics as write_metrics
-from simile_jax.outputs import write_train_csv as write_train_csv
-from simile_jax.shifted import evaluate_shifted as evaluate_shifted
-from simile_jax.shifted import expert_score_on as expert_score_on
-from simile_jax.shifted import shift_label as shift_label
 
 
 class OutOfTime(Exception):

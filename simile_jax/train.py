@@ -205,7 +205,7 @@ class ExpertData(flax.struct.PyTreeNode):
 
 
 def expert_data(demos, env, held_out_demos=None) -> ExpertData:
-    """`demos` (trajectory-major, see data.py) as `ExpertData`, normalised by their stats, with
+    """`demos` (trajectory-major, see `simile_jax.data`) as `ExpertData`, normalised by their stats, with
     `held_out_demos` (if given) normalised alike; `data.DemoFormatError` unless both fit `env`'s
     spaces (`data.check_fits`).
 

@@ -7,7 +7,20 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from simile_jax import adaboost, advantages, bc, data, distributions, envs, networks, reproduce, runner, train, trpo
+from simile_jax import (
+    adaboost,
+    advantages,
+    bc,
+    configs,
+    data,
+    distributions,
+    envs,
+    networks,
+    reproduce,
+    runner,
+    train,
+    trpo,
+)
 
 
 def make_demos(task="cartpole", obs_size=4, action_size=2, k=3, length=12):
@@ -127,7 +140,7 @@ def test_gae_adaboost_and_trpo_shapes_and_configs():
 def test_runner_arguments():
     env = envs.make("cartpole")
     with pytest.raises(ValueError, match="unknown task 'cartpol'"):
-        runner.config_for("cartpol", "gail", env, None)
+        configs.config_for("cartpol", "gail", env, None)
     with pytest.raises(ValueError, match="env 'cartpole' is not task 'acrobot'"):
         runner.train_imitation("acrobot", "gail", env, make_demos(), 1, None)
     for seeds in (0, -1, 1.5):

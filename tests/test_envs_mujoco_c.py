@@ -10,7 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from simile_jax import checkpoint, cli, envs, runner, train
+from simile_jax import checkpoint, cli, envs, outputs, runner, train
 
 FAST_COMPILE = {
     "xla_backend_optimization_level": 0,
@@ -90,7 +90,7 @@ def test_vmapped_seeds_and_checkpoint_round_trip(tmp_path):
 def test_refusals(monkeypatch, capsys, tmp_path):
     """Several devices, and a backend for a classic task on the command line, are refused in one line."""
     env = envs.make("hopper", backend="mujoco")
-    assert runner.backend_entry(env) == {"backend": "mujoco"} and runner.backend_entry(envs.make("hopper")) == {}
+    assert outputs.backend_entry(env) == {"backend": "mujoco"} and outputs.backend_entry(envs.make("hopper")) == {}
     assert "backend" not in envs.override_names("hopper")
     # several devices: refused before anything is built (a stand-in mesh of two; the CPU here has one device)
     monkeypatch.setattr(train, "make_mesh", lambda devices: types.SimpleNamespace(devices=np.zeros(2)))

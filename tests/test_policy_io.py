@@ -189,15 +189,15 @@ def test_policy_file_error_is_a_value_error():
 
 
 def test_final_policies_per_seed_are_replaced_whole(tmp_path):
-    """runner.save_final_policies: one folder per seed, bitwise; a second write replaces the first."""
-    from simile_jax import envs, runner
+    """outputs.save_final_policies: one folder per seed, bitwise; a second write replaces the first."""
+    from simile_jax import envs, outputs
 
     env = envs.make("cartpole")
     policy = networks.make_policy("mlp", 4, 2, True, 8)
     keys = jax.random.split(jax.random.key(0), 3)
     stats = jax.vmap(lambda _: normalizer.init_stats(4))(keys)
     for params in (jax.vmap(policy.init)(keys), jax.vmap(policy.init)(keys[::-1])):
-        paths = runner.save_final_policies(tmp_path, params, stats, task="cartpole", env=env, kind="mlp",
+        paths = outputs.save_final_policies(tmp_path, params, stats, task="cartpole", env=env, kind="mlp",
                                            hidden_size=8, method="gail")
         for i, path in enumerate(paths):
             _, loaded, _, meta = policy_io.load_policy(path, task="cartpole")

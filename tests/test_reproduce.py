@@ -9,7 +9,7 @@ import time
 import numpy as np
 import pytest
 
-from simile_jax import checkpoint, cli, policy_io, reproduce, runner
+from simile_jax import checkpoint, cli, configs, policy_io, reproduce, runner
 from simile_jax import report as report_mod
 
 
@@ -280,7 +280,7 @@ def test_finished_runs_recorded_before_the_settings_were_compared_are_kept():
 
 
 def test_a_run_resumed_after_it_finished_times_no_iteration():
-    config = runner.config_for("cartpole", "gail", None, None)
+    config = configs.config_for("cartpole", "gail", None, None)
     assert runner._steady_seconds_per_iteration([], config) is None
     assert runner._steady_seconds_per_iteration([9.0, 2.0, 4.0], config) == pytest.approx(3.0 / config.eval_every)
     summary = {"convergence": {"iterations_to_90": [10, -1]}, "seconds_per_iteration": None}

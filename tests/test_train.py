@@ -304,11 +304,11 @@ def test_held_out_expert_accuracy_scores_held_out_windows_and_moves_nothing_else
 
 
 def test_join_chunks_fills_a_metric_an_older_checkpoint_lacks_with_nan():
-    from simile_jax import runner
+    from simile_jax import outputs
 
     old = {"train": {"a": np.ones((2, 3))}, "eval": {"r": np.zeros((2, 1))}}
     new = {"train": {"a": np.full((2, 2), 2.0), "b": np.full((2, 2), 5.0)}, "eval": {"r": np.ones((2, 1))}}
-    joined = runner.join_chunks([old, new])
+    joined = outputs.join_chunks([old, new])
     np.testing.assert_array_equal(joined["train"]["a"], [[1, 1, 1, 2, 2]] * 2)
     np.testing.assert_array_equal(joined["train"]["b"], [[np.nan] * 3 + [5, 5]] * 2)
     np.testing.assert_array_equal(joined["eval"]["r"], [[0, 1]] * 2)

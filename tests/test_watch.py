@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from simile_jax import assets, checkpoint, cli, data, envs, runner, train
+from simile_jax import assets, checkpoint, cli, configs, data, envs, outputs, runner, train
 
 ITERATIONS = 4
 TINY = ["train", "--env", "cartpole", "--method", "gail", "--demos", str(assets.demos_path("cartpole")),
@@ -123,7 +123,7 @@ def test_progress_fn_and_should_stop_through_the_api(interrupted, tmp_path):
     env = envs.make("cartpole")
     demos = data.load_demos(assets.demos_path("cartpole"), task=env)
     train_demos, test_demos = data.train_test_split(demos)
-    config = runner.config_for("cartpole", "gail", env, demos, **OVERRIDES)
+    config = configs.config_for("cartpole", "gail", env, demos, **OVERRIDES)
     calls, lines = [], []
     _, metrics = runner.run_training(config, env, train_demos, 2, log=lines.append, held_out_demos=test_demos,
                                      checkpoint_dir=tmp_path / "checkpoints", log_dir=tmp_path,
@@ -143,7 +143,7 @@ def test_progress_fn_and_should_stop_through_the_api(interrupted, tmp_path):
     assert checkpoint.steps_in(tmp_path / "checkpoints") == [1]
     whole = tmp_path / "whole"
     whole.mkdir()
-    runner.write_metrics(whole, metrics)
+    outputs.write_metrics(whole, metrics)
     for name in ("metrics.csv", "eval_curve.csv"):
         assert (tmp_path / name).read_bytes() == (whole / name).read_bytes(), name
     assert tensorboard_steps(tmp_path / "tensorboard" / "seed0") == [1]
@@ -193,12 +193,12 @@ def test_overwrite_that_fails_to_start_puts_the_earlier_run_back(tmp_path):
     (out / "checkpoints" / "4").mkdir(parents=True)
     (out / "evaluation.json").write_text("{}")
     with pytest.raises(RuntimeError, match="compile failed"):
-        with runner.OutputFolder(out, overwrite=True) as folder:
+        with outputs.OutputFolder(out, overwrite=True) as folder:
             assert not any(out.iterdir()) and (tmp_path / ".run.replaced").is_dir()
             (out / "metrics.csv").write_text("new")
             raise RuntimeError("compile failed")
     assert folder.restored and sorted(p.name for p in out.iterdir()) == ["checkpoints", "evaluation.json"]
-    with runner.OutputFolder(out, overwrite=True) as folder:
+    with outputs.OutputFolder(out, overwrite=True) as folder:
         folder.commit()  # the first chunk is written: the earlier run goes
         assert not (tmp_path / ".run.replaced").exists()
         (out / "metrics.csv").write_text("new")
@@ -206,10 +206,10 @@ def test_overwrite_that_fails_to_start_puts_the_earlier_run_back(tmp_path):
     # a process killed before its commit leaves the earlier run beside: never deleted by the next --overwrite
     (tmp_path / ".run.replaced").mkdir()
     with pytest.raises(FileExistsError, match="moved aside and did not finish replacing"):
-        with runner.OutputFolder(out, overwrite=True):
+        with outputs.OutputFolder(out, overwrite=True):
             pass
     with pytest.raises(FileExistsError, match="--overwrite"):
-        with runner.OutputFolder(out, overwrite=False):
+        with outputs.OutputFolder(out, overwrite=False):
             pass
 
 
@@ -298,7 +298,7 @@ def test_learning_curve_with_one_and_two_evaluations(tmp_path):
     for evaluations in (1, 2):
         its = np.tile(np.arange(1, evaluations + 1) * 10, (3, 1))
         metrics = {"eval": {"eval/iteration": its, "eval/return_mean": 100.0 + its}}
-        runner.plot_curve(tmp_path, metrics, "t", expert_score=200.0, random_score=20.0)
+        outputs.plot_curve(tmp_path, metrics, "t", expert_score=200.0, random_score=20.0)
         pixels = (matplotlib.image.imread(tmp_path / "learning_curve.png")[..., :3] * 255).round()
         blue = np.all(np.abs(pixels - (31, 119, 180)) < 8, axis=-1).sum()  # the mean's markers and line (C0)
         red = np.all(np.abs(pixels - (214, 39, 40)) < 8, axis=-1).sum()  # the random policy (C3)
