@@ -6,7 +6,8 @@ Per run: iterations done, the final evaluation (mean +- std over its episodes, a
 demonstrations' expert score and the random policy's), the mean of the last three evaluations (a
 steadier figure than the last alone), the best evaluation, the first evaluated iteration at 90% of the expert,
 the policy's entropy at the end and, for AdaBoost runs, how many of the window's positions carry the
-policy's reward, `(sum w)^2 / sum w^2` of the per-step weights of the last checkpoint (W: all equal).
+policy's reward, `(sum w)^2 / sum w^2` of the per-step weights of the last checkpoint (W: all equal, as with
+`fusion_reward="uniform"`).
 Unfinished runs (no evaluation.json) are listed from their eval_curve.csv, marked as such.
 """
 
@@ -42,12 +43,15 @@ def _last_metric(run: Path, name: str) -> float | None:
 def _effective_positions(run: Path) -> float | None:
     """`(sum w)^2 / sum w^2` of the last checkpoint's per-step reward weights (AdaBoost runs), else None."""
     meta_files = sorted((run / "checkpoints").glob("*/run/metadata"), key=lambda p: int(p.parts[-3]))
-    if not meta_files or json.loads(meta_files[-1].read_text())["config"].get("fusion") != "adaboost":
+    config = json.loads(meta_files[-1].read_text())["config"] if meta_files else {}
+    if config.get("fusion") != "adaboost":
         return None
     sys.path.insert(0, str(Path(__file__).parent))
     from run_alphas import run_alphas  # restores the checkpoint: jax and orbax, so only when needed
 
     weights = np.asarray(run_alphas(run)["step_weights"], np.float64)[0]
+    if config.get("fusion_reward") == "uniform":  # the alphas fuse only the classifier's loss
+        return float(len(weights))
     return float(weights.sum() ** 2 / (weights**2).sum())
 
 
