@@ -26,6 +26,11 @@ with Euler and 4). `--num-envs` copies in a `DummyVecEnv` (one process). Generat
   per round on all the expert transitions (2,000 from 10 CartPole trajectories; at most one round's
   steps, sampled, where there are more) against as many generator samples of that round.
 
+`--clip-expert-actions` clips the demonstrations' actions to the env's action space (Box spaces):
+sb3 clips the generator's actions before the env, and imitation's discriminator reads the actions
+the env was given, so without it the expert's out-of-range actions (most hopper steps have one)
+tell it apart from the generator's.
+
 Every `--eval-every-steps` training env steps the policy's true return is measured over
 `--eval-episodes` fresh episodes, sampling actions (as ours does), on a separate evaluation
 vec env. Training seconds are the generator's and discriminator's updates (env steps included),
@@ -115,7 +120,40 @@ def first_crossing(returns, env_steps, seconds, expert_score: float, random_scor
     return {"evaluation": i, "env_steps": int(env_steps[i]), "seconds": float(seconds[i]), "return": float(returns[i])}
 
 
-def package_versions(names=("torch", "imitation", "stable-baselines3", "sb3-contrib", "gymnasium", "numpy")) -> dict:
+def level_crossing(returns, env_steps, seconds, expert_score: float, random_score: float, fraction: float = 0.9,
+                   consecutive: int = 3) -> dict | None:
+    """The first run of `consecutive` evaluations in a row whose normalised mean return is at or above
+    `fraction`, or None if there is none: a level reached, not one lucky evaluation.
+
+    Arguments as `first_crossing`. Returns the run's first evaluation (``evaluation``, ``env_steps``,
+    ``seconds``, ``return``: where the level starts) and, under ``confirmed``, its last one
+    (``evaluation``, ``env_steps``, ``seconds``: when the level is known to hold).
+    """
+    returns = np.asarray(returns, np.float64)
+    if not (len(returns) == len(env_steps) == len(seconds)):
+        raise ValueError(f"lengths differ: {len(returns)} returns, {len(env_steps)} steps, {len(seconds)} seconds")
+    if consecutive < 1:
+        raise ValueError(f"consecutive must be >= 1, got {consecutive}")
+    above = normalized(returns, expert_score, random_score) >= fraction
+    run = 0
+    for i, ok in enumerate(above):
+        run = run + 1 if ok else 0
+        if run == consecutive:
+            j = i - consecutive + 1
+            return {"evaluation": j, "env_steps": int(env_steps[j]), "seconds": float(seconds[j]),
+                    "return": float(returns[j]), "consecutive": consecutive,
+                    "confirmed": {"evaluation": i, "env_steps": int(env_steps[i]), "seconds": float(seconds[i])}}
+    return None
+
+
+def clip_actions(trajectories: list[dict], low, high) -> list[dict]:
+    """`demo_arrays` trajectories with their actions clipped to `[low, high]` (what a Box action space's
+    env applies, and what sb3 sends it: their generator's recorded actions are clipped, the expert's were not)."""
+    return [{**t, "acts": np.clip(t["acts"], low, high).astype(t["acts"].dtype)} for t in trajectories]
+
+
+def package_versions(names=("torch", "imitation", "stable-baselines3", "sb3-contrib", "gymnasium", "mujoco",
+                            "numpy")) -> dict:
     out = {"python": platform.python_version()}
     for name in names:
         try:
@@ -183,13 +221,17 @@ def run(args) -> dict:
     meta = demos["metadata"]
     expert_score = float(args.expert_score if args.expert_score is not None else meta["expert_score_mean"])
     random_score = float(args.random_score if args.random_score is not None else meta["random_score_mean"])
-    trajectories = [im_types.Trajectory(obs=t["obs"], acts=t["acts"], infos=None, terminal=t["terminal"])
-                    for t in demo_arrays(demos, args.demo_indices)]
-    transitions = im_rollout.flatten_trajectories(trajectories)
-
     env_kwargs = dict(rng=rng, n_envs=args.num_envs, parallel=False, max_episode_steps=args.episode_length,
                       post_wrappers=[lambda env, _: RolloutInfoWrapper(env)])
     venv = make_vec_env(args.env_id, **env_kwargs)
+    raw = demo_arrays(demos, args.demo_indices)
+    space = venv.action_space
+    clipped = args.clip_expert_actions and hasattr(space, "low")  # Box spaces only
+    if clipped:
+        raw = clip_actions(raw, space.low, space.high)
+    trajectories = [im_types.Trajectory(obs=t["obs"], acts=t["acts"], infos=None, terminal=t["terminal"])
+                    for t in raw]
+    transitions = im_rollout.flatten_trajectories(trajectories)
     eval_venv = make_vec_env(args.env_id, **{**env_kwargs, "n_envs": args.eval_episodes, "rng": np.random.default_rng(
         args.seed + 1)})
     settings = settings_for(args.generator, args.num_envs, len(transitions), args.steps_per_round, args.disc_lr)
@@ -252,8 +294,9 @@ def run(args) -> dict:
                 threshold_reached = len(curve) - 1
                 if args.stop_at_threshold:
                     break
-    crossing = first_crossing([c["return_mean"] for c in curve], [c["env_steps"] for c in curve],
-                              [c["train_seconds"] for c in curve], expert_score, random_score, args.fraction)
+    series = ([c["return_mean"] for c in curve], [c["env_steps"] for c in curve], [c["train_seconds"] for c in curve])
+    crossing = first_crossing(*series, expert_score, random_score, args.fraction)
+    level = level_crossing(*series, expert_score, random_score, args.fraction, args.level_evaluations)
     return {
         "side": "imitation", "algorithm": f"imitation GAIL + {args.generator.upper()}",
         "env": f"gymnasium {args.env_id}, max_episode_steps={args.episode_length}", "num_envs": args.num_envs,
@@ -262,6 +305,8 @@ def run(args) -> dict:
         "fraction": args.fraction, "threshold_return": random_score + args.fraction * (expert_score - random_score),
         "time_to_threshold_seconds": crossing and crossing["seconds"],
         "steps_to_threshold": crossing and crossing["env_steps"], "crossing": crossing,
+        "steps_to_level": level and level["env_steps"], "level": level,
+        "expert_actions": "clipped to the action space" if clipped else "as stored",
         "final_return": curve[-1]["return_mean"] if curve else None,
         "best_return": max((c["return_mean"] for c in curve), default=None),
         "train_env_steps": env_steps, "rounds": rounds, "train_seconds": train_seconds,
@@ -297,6 +342,11 @@ def main(argv=None):
     parser.add_argument("--expert-score", type=float, default=None, help="default: the demo file's metadata")
     parser.add_argument("--random-score", type=float, default=None, help="default: the demo file's metadata")
     parser.add_argument("--stop-at-threshold", action="store_true")
+    parser.add_argument("--level-evaluations", type=int, default=3,
+                        help="evaluations in a row at or above the fraction that make the level criterion")
+    parser.add_argument("--clip-expert-actions", action="store_true",
+                        help="clip the demonstrations' actions to the action space (Box spaces), as the generator's "
+                        "recorded actions are")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
     parser.add_argument("--log-dir", default=None)

@@ -6,10 +6,20 @@
     python benchmarks/vs_imitation.py --task hopper --demos hopper.npz --num-envs 64 --max-seconds 900
                                                          # -> results/vs_imitation_hopper_cpu.json
 
-Hopper: ours on our MJX `hopper` (Brax's model on the MJX backend, run by XLA on this CPU), theirs on
-gymnasium's `Hopper-v4` (the same model, observations and reward, integrated by MuJoCo's C library;
-see `imitation_gail.py`), both from the same K = 25 expert trajectories of `--demos`; their TRPO
-collects as many env steps per round as our iteration (`--num-envs` x `--rollout-length`).
+Hopper: ours on our `hopper` (Brax's model; MJX run by XLA on this CPU, or with `--backend mujoco`
+MuJoCo's C library called from the jitted program), theirs on gymnasium's `Hopper-v4` (the same
+model, observations and reward, integrated by MuJoCo's C library; see `imitation_gail.py`), both
+from the same K = 25 expert trajectories of `--demos`; their TRPO collects as many env steps per
+round as our iteration (`--num-envs` x `--rollout-length`). Their discriminator sees the expert's
+actions clipped to the action space, as the generator's actions it sees are (sb3 clips them before
+the env; `--their-raw-expert-actions`: as stored). Beside the first evaluation at 90%, each run
+reports the level criterion: the first of `--level-evaluations` (3) evaluations in a row at 90% or
+more. `--their-seeds N` runs their side N times (seeds `--seed` onwards). For example (issue 42):
+
+    python benchmarks/vs_imitation.py --task hopper --demos experiments/demos/hopper.npz --sides ours \
+        --methods gail --backend mujoco --num-envs 8 --rollout-length 400 --vmap-seeds 3 --vmap-only \
+        --iterations 400 --eval-every 5 --eval-episodes 16 --max-seconds 3000
+
 The rest of this docstring describes the CartPole defaults.
 
 Both sides learn from the same expert trajectories (by default all K = 10 of the shipped
@@ -55,14 +65,15 @@ ROOT = os.path.dirname(HERE)
 sys.path.insert(0, ROOT)
 
 from benchmarks.common import write_results  # noqa: E402
-from benchmarks.imitation_gail import first_crossing, normalized  # noqa: E402
+from benchmarks.imitation_gail import first_crossing, level_crossing, normalized  # noqa: E402
 
 VENV_DEFAULT = os.environ.get("SIMILE_IMITATION_VENV", "/tmp/imitation-venv")
 # torch first and alone: on this machine pip's find-links holds the CPU build of 2.13.0, which
 # then satisfies imitation's `torch>=1.4` (elsewhere `torch==2.13.0` from PyPI is the CUDA build).
 TORCH_REQUIREMENT = "torch==2.13.0"
-VENV_REQUIREMENTS = ("imitation==1.0.1", "stable-baselines3==2.2.1", "sb3-contrib==2.2.1", "numpy<2")
-VENV_CHECK = "import torch, imitation, stable_baselines3, sb3_contrib, gymnasium"
+# mujoco: gymnasium 0.29's Hopper-v4 (its `mujoco` extra, which imitation does not pull in)
+VENV_REQUIREMENTS = ("imitation==1.0.1", "stable-baselines3==2.2.1", "sb3-contrib==2.2.1", "mujoco==3.1.6", "numpy<2")
+VENV_CHECK = "import torch, imitation, stable_baselines3, sb3_contrib, gymnasium, mujoco"
 THEIR_SCRIPT = os.path.join(HERE, "imitation_gail.py")
 # our task -> (gymnasium id, episode length) of the same task on imitation's side
 THEIR_ENVS = {"cartpole": ("CartPole-v1", 200), "hopper": ("Hopper-v4", 1000)}
@@ -76,7 +87,7 @@ def _venv_works(python: str) -> bool:
 
 def ensure_venv(path: str = VENV_DEFAULT, log=print) -> str:
     """The python of a virtual environment at `path` holding imitation 1.0.1, stable-baselines3 and
-    sb3-contrib 2.2.1 and torch 2.13.0; creates it (or completes it) with pip when it is missing.
+    sb3-contrib 2.2.1, mujoco 3.1.6 and torch 2.13.0; creates it (or completes it) with pip when it is missing.
     Never touches the project's own environment."""
     python = os.path.join(path, "bin", "python")
     if _venv_works(python):
@@ -123,11 +134,11 @@ def run_ours(method: str, demos, args, seeds: int = 1, fisher_fraction: float = 
 
     from simile_jax import configs, envs, train
 
-    env = envs.make(args.task)
+    env = envs.make(args.task, **({"backend": args.backend} if args.backend else {}))
     config = configs.config_for(args.task, method, env, demos, eval_every=args.eval_every,
-                               num_iterations=args.iterations, eval_episodes=args.eval_episodes,
-                               num_envs=args.num_envs, rollout_length=args.rollout_length,
-                               fisher_fraction=fisher_fraction)
+                                num_iterations=args.iterations, eval_episodes=args.eval_episodes,
+                                num_envs=args.num_envs, rollout_length=args.rollout_length,
+                                fisher_fraction=fisher_fraction, classifier_window=args.classifier_window)
     trainer = train.make_trainer(config, env)
 
     def block(state, expert):  # the demonstrations an argument, as in runner.run_training
@@ -178,17 +189,19 @@ def run_ours(method: str, demos, args, seeds: int = 1, fisher_fraction: float = 
             break
     env_steps = len(curve) * steps_per_block
     fraction, expert, random = args.fraction, config.expert_score, config.random_score
-    per_seed = []
+    per_seed, per_seed_level = [], []
     for s in range(seeds):
         rets = [c["return_mean"][s] if seeds > 1 else c["return_mean"] for c in curve]
-        per_seed.append(first_crossing(rets, [c["env_steps"] for c in curve], [c["train_seconds"] for c in curve],
-                                       expert, random, fraction))
+        series = (rets, [c["env_steps"] for c in curve], [c["train_seconds"] for c in curve])
+        per_seed.append(first_crossing(*series, expert, random, fraction))
+        per_seed_level.append(level_crossing(*series, expert, random, fraction, args.level_evaluations))
     crossing = per_seed[0] if seeds == 1 else None
     final = curve[-1]["return_mean"] if curve else None
     out = {
         "side": "ours", "method": method, "label": _label(method, fisher_fraction), "fisher_fraction": fisher_fraction,
         "seeds": seeds, "vmapped": seeds > 1, "seed": args.seed,
-        "algorithm": f"simile_jax {method} (TRPO generator)", "env": f"simile_jax envs.make({args.task!r})",
+        "algorithm": f"simile_jax {method} (TRPO generator)",
+        "env": f"simile_jax envs.make({args.task!r}" + (f", backend={args.backend!r})" if args.backend else ")"),
         "num_demo_trajectories": int(demos.num_trajectories), "expert_score": float(expert),
         "random_score": float(random), "fraction": fraction,
         "threshold_return": float(random + fraction * (expert - random)),
@@ -212,10 +225,12 @@ def run_ours(method: str, demos, args, seeds: int = 1, fisher_fraction: float = 
         out.update(time_to_threshold_seconds=crossing and crossing["seconds"],
                    time_to_threshold_with_compile_seconds=crossing and crossing["seconds"] + compile_seconds,
                    steps_to_threshold=crossing and crossing["env_steps"], crossing=crossing,
+                   steps_to_level=per_seed_level[0] and per_seed_level[0]["env_steps"], level=per_seed_level[0],
                    final_return=final, best_return=max((c["return_mean"] for c in curve), default=None))
     else:
         reached = [c for c in per_seed if c is not None]
-        out.update(per_seed_crossing=per_seed, seeds_reaching_threshold=len(reached),
+        out.update(per_seed_crossing=per_seed, seeds_reaching_threshold=len(reached), per_seed_level=per_seed_level,
+                   seeds_reaching_level=sum(c is not None for c in per_seed_level),
                    time_to_threshold_all_seeds_seconds=(max(c["seconds"] for c in reached)
                                                         if len(reached) == seeds else None),
                    final_return=final, final_return_mean=float(sum(final) / seeds) if final else None)
@@ -227,7 +242,7 @@ def run_ours(method: str, demos, args, seeds: int = 1, fisher_fraction: float = 
 
 
 def run_theirs(python: str, generator: str, demo_indices, demos_path: str, steps_per_round: int, args,
-               log=print) -> dict:
+               seed: int | None = None, log=print) -> dict:
     from simile_jax import methods
 
     env_id, episode_length = THEIR_ENVS[args.task]
@@ -239,13 +254,16 @@ def run_theirs(python: str, generator: str, demo_indices, demos_path: str, steps
                "--disc-lr", str(methods.TASK_DEFAULTS[args.task].classifier_lr),
                "--max-steps", str(args.their_max_steps), "--max-seconds", str(args.max_seconds),
                "--eval-every-steps", str(args.their_eval_every_steps), "--eval-episodes", str(args.eval_episodes),
-               "--fraction", str(args.fraction), "--seed", str(args.seed), "--threads", str(args.their_threads),
+               "--fraction", str(args.fraction), "--seed", str(args.seed if seed is None else seed),
+               "--threads", str(args.their_threads), "--level-evaluations", str(args.level_evaluations),
                "--log-dir", os.path.join(tmp, "log"), "--out", out,
                "--demo-indices", *map(str, demo_indices)]
         if args.verbose:
             cmd.append("--verbose")
         if args.stop_at_threshold:
             cmd.append("--stop-at-threshold")
+        if not args.their_raw_expert_actions:
+            cmd.append("--clip-expert-actions")
         t0 = time.perf_counter()
         proc = subprocess.run(cmd, cwd=ROOT, text=True, stdout=None if args.verbose else subprocess.PIPE,
                               stderr=subprocess.PIPE, timeout=args.max_seconds * 3 + 600)
@@ -303,9 +321,12 @@ def summary_lines(ours: list[dict], theirs: list[dict]) -> list[str]:
         name = (f"ours {_row_label(r)}" + (f" x{r['seeds']} vmapped" if r["seeds"] > 1 else "")
                 if r["side"] == "ours" else r["algorithm"])
         if r.get("seeds", 1) > 1:
+            level = (f"; level {r['seeds_reaching_level']}/{r['seeds']}, steps "
+                     + " ".join(_fmt(c and c["env_steps"], "d") for c in r["per_seed_level"])
+                     if "per_seed_level" in r else "")  # rows made before the level criterion have none
             lines.append(f"{name:34s} {_fmt(r['env_steps_per_second'], '9.0f')} "
                          f"{_fmt(r['time_to_threshold_all_seeds_seconds'], '10.1f')} (all seeds; "
-                         f"{r['seeds_reaching_threshold']}/{r['seeds']} reached)")
+                         f"{r['seeds_reaching_threshold']}/{r['seeds']} reached{level})")
             continue
         with_compile = _fmt(r.get("time_to_threshold_with_compile_seconds"), "9.1f") if r["side"] == "ours" else ""
         lines.append(f"{name:34s} {_fmt(r['env_steps_per_second'], '9.0f')} "
@@ -320,6 +341,8 @@ def main(argv=None):
     parser.add_argument("--demos", default=None, help="demo file (default: the shipped one; required for hopper)")
     parser.add_argument("--num-envs", type=int, default=None, help="our envs per iteration (default: the task's)")
     parser.add_argument("--rollout-length", type=int, default=None, help="our steps per env per iteration")
+    parser.add_argument("--classifier-window", type=int, default=None,
+                        help="our TrainConfig.classifier_window (default: the config's; 1: i.i.d. expert steps)")
     parser.add_argument("--fisher-fractions", nargs="+", type=float, default=[1.0],
                         help="our runs for each share of envs in TRPO's Fisher-vector products (GAIL's code: 0.1)")
     parser.add_argument("--sides", nargs="+", choices=["ours", "theirs"], default=["ours", "theirs"])
@@ -341,6 +364,16 @@ def main(argv=None):
     parser.add_argument("--their-eval-every-steps", type=int, default=5000)
     parser.add_argument("--their-threads", type=int, default=1, help="torch threads (0: torch's default)")
     parser.add_argument("--vmap-seeds", type=int, default=0, help="also run N seeds vmapped per method (0: no)")
+    parser.add_argument("--vmap-only", action="store_true", help="with --vmap-seeds: skip the one-seed runs")
+    parser.add_argument("--backend", choices=["mjx", "mujoco"], default=None,
+                        help="our MuJoCo tasks' physics (envs.make's backend; default: MJX)")
+    parser.add_argument("--level-evaluations", type=int, default=3,
+                        help="the level criterion: evaluations in a row at or above the fraction (beside the first)")
+    parser.add_argument("--their-seeds", type=int, default=1,
+                        help="their runs per generator, seeds --seed, --seed + 1, ... (one process each)")
+    parser.add_argument("--their-raw-expert-actions", action="store_true",
+                        help="give their discriminator the demonstrations' actions unclipped (default: clipped to "
+                        "the action space, as the generator's actions that it sees are)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--venv", default=VENV_DEFAULT)
     parser.add_argument("--quick", action="store_true", help="smoke run: 2 iterations / 10,000 steps")
@@ -363,6 +396,10 @@ def main(argv=None):
                        os.path.join(HERE, "results", f"{name}_cpu.json"))
     if args.demos is None and args.task != "cartpole":
         parser.error(f"--demos is required for {args.task} (no demonstrations are shipped for it)")
+    if args.backend and args.task == "cartpole":
+        parser.error("--backend applies to the MuJoCo tasks only (cartpole is pure JAX)")
+    if args.vmap_only and args.vmap_seeds < 2:
+        parser.error("--vmap-only needs --vmap-seeds 2 or more")
     from simile_jax import assets
 
     demos_path = os.path.abspath(args.demos or assets.demos_path(args.task))
@@ -382,6 +419,10 @@ def main(argv=None):
                 "eval_episodes": args.eval_episodes, "their_max_steps": args.their_max_steps,
                 "their_num_envs": args.their_num_envs, "their_eval_every_steps": args.their_eval_every_steps,
                 "their_torch_threads": args.their_threads, "stop_at_threshold": args.stop_at_threshold,
+                "our_backend": args.backend or "mjx (default)", "our_classifier_window": args.classifier_window,
+                "level_evaluations": args.level_evaluations,
+                "their_seeds": args.their_seeds, "their_expert_actions": "raw" if args.their_raw_expert_actions else
+                "clipped to the action space",
                 "venv": args.venv}
 
     def save():
@@ -392,18 +433,20 @@ def main(argv=None):
     if "ours" in args.sides:
         for fisher_fraction in args.fisher_fractions:
             for method in args.methods:
-                print(f"ours: {_label(method, fisher_fraction)}", flush=True)
-                ours.append(run_ours(method, demos, args, fisher_fraction=fisher_fraction))
-                save()
+                if not args.vmap_only:
+                    print(f"ours: {_label(method, fisher_fraction)}", flush=True)
+                    ours.append(run_ours(method, demos, args, fisher_fraction=fisher_fraction))
+                    save()
                 if args.vmap_seeds > 1:
                     print(f"ours: {_label(method, fisher_fraction)}, {args.vmap_seeds} seeds vmapped", flush=True)
                     ours.append(run_ours(method, demos, args, seeds=args.vmap_seeds, fisher_fraction=fisher_fraction))
                     save()
     if "theirs" in args.sides:
         for generator in args.generators:
-            print(f"theirs: imitation GAIL + {generator.upper()}", flush=True)
-            theirs.append(run_theirs(python, generator, indices, demos_path, steps_per_round, args))
-            save()
+            for seed in range(args.seed, args.seed + args.their_seeds):
+                print(f"theirs: imitation GAIL + {generator.upper()}, seed {seed}", flush=True)
+                theirs.append(run_theirs(python, generator, indices, demos_path, steps_per_round, args, seed=seed))
+                save()
     save()
     print("\n".join(summary_lines(ours, theirs)))
     for r in ratios(ours, theirs):

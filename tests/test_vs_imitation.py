@@ -61,6 +61,32 @@ def test_first_crossing():
         imitation_gail.first_crossing(returns, steps[:2], secs, 200.0, 20.0)
 
 
+def test_level_crossing():
+    """Three evaluations in a row at or above 182 (of 20 + 0.9 * 180); a lone one does not count."""
+    returns = [20.0, 190.0, 150.0, 182.0, 199.0, 181.9, 185.0, 190.0, 200.0, 10.0]
+    steps, secs = [1000 * (i + 1) for i in range(10)], [float(i) for i in range(10)]
+    c = imitation_gail.level_crossing(returns, steps, secs, expert_score=200.0, random_score=20.0)
+    assert c == {"evaluation": 6, "env_steps": 7000, "seconds": 6.0, "return": 185.0, "consecutive": 3,
+                 "confirmed": {"evaluation": 8, "env_steps": 9000, "seconds": 8.0}}
+    two = imitation_gail.level_crossing(returns, steps, secs, 200.0, 20.0, consecutive=2)
+    assert two["evaluation"] == 3 and two["confirmed"]["evaluation"] == 4
+    one = imitation_gail.level_crossing(returns, steps, secs, 200.0, 20.0, consecutive=1)
+    assert {k: one[k] for k in ("evaluation", "env_steps", "seconds", "return")} == imitation_gail.first_crossing(
+        returns, steps, secs, 200.0, 20.0)
+    assert imitation_gail.level_crossing(returns[:8], steps[:8], secs[:8], 200.0, 20.0) is None
+    with pytest.raises(ValueError, match="lengths differ"):
+        imitation_gail.level_crossing(returns, steps[:2], secs, 200.0, 20.0)
+
+
+def test_clip_actions():
+    trajs = [{"obs": np.zeros((3, 2), np.float32), "acts": np.array([[2.0, -0.5], [-8.2, 1.0]], np.float32),
+              "terminal": True}]
+    out = imitation_gail.clip_actions(trajs, -np.ones(2, np.float32), np.ones(2, np.float32))
+    np.testing.assert_array_equal(out[0]["acts"], [[1.0, -0.5], [-1.0, 1.0]])
+    assert out[0]["acts"].dtype == np.float32 and out[0]["obs"] is trajs[0]["obs"]
+    assert trajs[0]["acts"][0, 0] == 2.0  # the input is left as it was
+
+
 def test_first_crossing_agrees_with_train():
     rng = np.random.default_rng(0)
     for _ in range(20):
@@ -106,11 +132,17 @@ def test_their_trpo_discriminator_learns_at_our_task_rate(task, monkeypatch):
     monkeypatch.setattr(vs_imitation.subprocess, "run", fake_run)
     args = argparse.Namespace(
         task=task, their_num_envs=8, their_max_steps=10, max_seconds=1.0, their_eval_every_steps=5,
-        eval_episodes=2, fraction=0.9, seed=0, their_threads=1, verbose=False, stop_at_threshold=False)
-    result = vs_imitation.run_theirs("python", "trpo", [0, 1], "demos.npz", 3200, args)
+        eval_episodes=2, fraction=0.9, seed=0, their_threads=1, verbose=False, stop_at_threshold=False,
+        level_evaluations=3, their_raw_expert_actions=False)
+    result = vs_imitation.run_theirs("python", "trpo", [0, 1], "demos.npz", 3200, args, seed=5)
     cmd = seen[0]
     assert float(cmd[cmd.index("--disc-lr") + 1]) == lr
     assert "--disc-lr" in result["command"]
+    assert cmd[cmd.index("--seed") + 1] == "5" and cmd[cmd.index("--level-evaluations") + 1] == "3"
+    assert "--clip-expert-actions" in cmd
+    vs_imitation.run_theirs("python", "trpo", [0, 1], "demos.npz", 3200,
+                            argparse.Namespace(**{**vars(args), "their_raw_expert_actions": True}))
+    assert "--clip-expert-actions" not in seen[1] and seen[1][seen[1].index("--seed") + 1] == "0"
 
 
 def test_ratios_and_summary():
@@ -143,6 +175,15 @@ def test_trpo_settings_for_another_batch():
     assert s["steps_per_round"] == 3200 and s["rl_kwargs"]["n_steps"] == 400
     assert s["gail_kwargs"]["demo_batch_size"] == 3200 == s["gail_kwargs"]["gen_replay_buffer_capacity"]
     assert imitation_gail.settings_for("trpo", 8)["gail_kwargs"]["demo_batch_size"] == 2000  # CartPole: all
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--backend", "mujoco", "--sides", "ours"], "--backend applies to the MuJoCo tasks only"),
+    (["--vmap-only", "--sides", "ours"], "--vmap-only needs --vmap-seeds 2 or more")])
+def test_refused_options(argv, message, capsys):
+    with pytest.raises(SystemExit) as e:
+        vs_imitation.main(argv)
+    assert e.value.code == 2 and message in capsys.readouterr().err
 
 
 def test_hopper_needs_a_demo_file(capsys):
