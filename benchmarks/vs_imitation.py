@@ -52,6 +52,7 @@ thins the whole batch (gradient and line search too), so their side keeps its de
 from __future__ import annotations
 
 import argparse
+import concurrent.futures
 import json
 import os
 import statistics
@@ -155,6 +156,7 @@ def run_ours(method: str, demos, args, seeds: int = 1, fisher_fraction: float = 
         key = jax.random.split(jax.random.key(args.seed), seeds)
     else:
         key = jax.random.key(args.seed)
+    load_start = os.getloadavg()
     t0 = time.perf_counter()
     state = jax.block_until_ready(jax.jit(init)(key))
     expert = train.expert_data(demos, env)
@@ -219,6 +221,7 @@ def run_ours(method: str, demos, args, seeds: int = 1, fisher_fraction: float = 
         "eval": {"every_iterations": config.eval_every, "every_steps": steps_per_block,
                  "episodes": config.eval_episodes, "deterministic": False},
         "config": configs.config_dict(config),
+        "load_average": load_average(load_start, os.getloadavg()),
         "curve": curve,
     }
     if seeds == 1:
@@ -264,21 +267,32 @@ def run_theirs(python: str, generator: str, demo_indices, demos_path: str, steps
             cmd.append("--stop-at-threshold")
         if not args.their_raw_expert_actions:
             cmd.append("--clip-expert-actions")
+        load_start = os.getloadavg()
         t0 = time.perf_counter()
         proc = subprocess.run(cmd, cwd=ROOT, text=True, stdout=None if args.verbose else subprocess.PIPE,
                               stderr=subprocess.PIPE, timeout=args.max_seconds * 3 + 600)
         wall = time.perf_counter() - t0
+        load_end = os.getloadavg()
         if proc.returncode != 0:
             raise RuntimeError(f"imitation_gail.py --generator {generator} failed ({proc.returncode}):\n"
                                f"{proc.stderr[-4000:]}")
         with open(out) as f:
             result = json.load(f)
     result["process_wall_seconds"] = wall
+    result["load_average"] = load_average(load_start, load_end)
     result["command"] = " ".join(["<venv>/bin/python", os.path.relpath(THEIR_SCRIPT, ROOT), *cmd[2:]])
     return result
 
 
 # ---------------------------------------------------------------------------------------------
+
+
+def load_average(start, end) -> dict:
+    """`os.getloadavg()` (1, 5 and 15 minutes) at a run's start and end: above the cores' count, the
+    run's wall-clock figures were taken on a loaded CPU (env steps are not affected)."""
+    cores = os.cpu_count()
+    return {"start": [round(x, 2) for x in start], "end": [round(x, 2) for x in end], "cpu_count": cores,
+            "loaded": max(start[0], end[0]) > 0.5 * cores}
 
 
 def _label(method: str, fisher_fraction: float) -> str:
@@ -371,6 +385,9 @@ def main(argv=None):
                         help="the level criterion: evaluations in a row at or above the fraction (beside the first)")
     parser.add_argument("--their-seeds", type=int, default=1,
                         help="their runs per generator, seeds --seed, --seed + 1, ... (one process each)")
+    parser.add_argument("--concurrent", action="store_true",
+                        help="start all their runs at once (one process each), beside our side: env steps stay "
+                        "comparable, wall-clock figures do not (each run shares the CPU with the others)")
     parser.add_argument("--their-raw-expert-actions", action="store_true",
                         help="give their discriminator the demonstrations' actions unclipped (default: clipped to "
                         "the action space, as the generator's actions that it sees are)")
@@ -420,7 +437,7 @@ def main(argv=None):
                 "their_num_envs": args.their_num_envs, "their_eval_every_steps": args.their_eval_every_steps,
                 "their_torch_threads": args.their_threads, "stop_at_threshold": args.stop_at_threshold,
                 "our_backend": args.backend or "mjx (default)", "our_classifier_window": args.classifier_window,
-                "level_evaluations": args.level_evaluations,
+                "level_evaluations": args.level_evaluations, "concurrent": args.concurrent,
                 "their_seeds": args.their_seeds, "their_expert_actions": "raw" if args.their_raw_expert_actions else
                 "clipped to the action space",
                 "venv": args.venv}
@@ -430,6 +447,15 @@ def main(argv=None):
                       settings=settings, versions_imitation_side=theirs_versions,
                       note="smoke run (--quick): not a measurement" if args.quick else None)
 
+    load_start = os.getloadavg()
+    their_runs = [(generator, seed) for generator in args.generators
+                  for seed in range(args.seed, args.seed + args.their_seeds)] if "theirs" in args.sides else []
+    pool = futures = None
+    if args.concurrent and their_runs:
+        pool = concurrent.futures.ThreadPoolExecutor(len(their_runs))
+        print(f"theirs: {len(their_runs)} runs started at once", flush=True)
+        futures = [pool.submit(run_theirs, python, g, indices, demos_path, steps_per_round, args, seed=s)
+                   for g, s in their_runs]
     if "ours" in args.sides:
         for fisher_fraction in args.fisher_fractions:
             for method in args.methods:
@@ -441,12 +467,17 @@ def main(argv=None):
                     print(f"ours: {_label(method, fisher_fraction)}, {args.vmap_seeds} seeds vmapped", flush=True)
                     ours.append(run_ours(method, demos, args, seeds=args.vmap_seeds, fisher_fraction=fisher_fraction))
                     save()
-    if "theirs" in args.sides:
-        for generator in args.generators:
-            for seed in range(args.seed, args.seed + args.their_seeds):
-                print(f"theirs: imitation GAIL + {generator.upper()}, seed {seed}", flush=True)
-                theirs.append(run_theirs(python, generator, indices, demos_path, steps_per_round, args, seed=seed))
-                save()
+    if futures is not None:
+        for future in futures:  # in their_runs' order
+            theirs.append(future.result())
+            save()
+        pool.shutdown()
+    else:
+        for generator, seed in their_runs:
+            print(f"theirs: imitation GAIL + {generator.upper()}, seed {seed}", flush=True)
+            theirs.append(run_theirs(python, generator, indices, demos_path, steps_per_round, args, seed=seed))
+            save()
+    settings["load_average"] = load_average(load_start, os.getloadavg())
     save()
     print("\n".join(summary_lines(ours, theirs)))
     for r in ratios(ours, theirs):

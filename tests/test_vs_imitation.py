@@ -1,6 +1,7 @@
 """Pure helpers of benchmarks/vs_imitation.py and benchmarks/imitation_gail.py (no venv, no torch)."""
 
 import argparse
+import json
 import sys
 from pathlib import Path
 
@@ -191,3 +192,35 @@ def test_hopper_needs_a_demo_file(capsys):
         vs_imitation.main(["--task", "hopper", "--sides", "ours"])
     assert e.value.code == 2 and "--demos is required for hopper" in capsys.readouterr().err
     assert vs_imitation.THEIR_ENVS["hopper"] == ("Hopper-v4", 1000)
+
+
+def test_load_average():
+    cores = vs_imitation.os.cpu_count()
+    light = vs_imitation.load_average((0.1234, 0.2, 0.3), (0.0, 0.0, 0.0))
+    assert light == {"start": [0.12, 0.2, 0.3], "end": [0.0, 0.0, 0.0], "cpu_count": cores, "loaded": False}
+    assert vs_imitation.load_average((0.0, 0.0, 0.0), (cores, 0.0, 0.0))["loaded"]  # at the end counts too
+
+
+def test_concurrent_starts_their_runs_at_once(tmp_path, monkeypatch):
+    """--concurrent: their seeds run at the same time (a barrier that serial runs would never pass) and
+    come back in seed order, with the load averages of the whole benchmark in the settings."""
+    import threading
+
+    barrier = threading.Barrier(3, timeout=20)
+
+    def fake_theirs(python, generator, demo_indices, demos_path, steps_per_round, args, seed=None, log=print):
+        barrier.wait()
+        return {"side": "imitation", "algorithm": f"imitation GAIL + {generator.upper()}", "seed": seed,
+                "time_to_threshold_seconds": None, "steps_to_threshold": None, "env_steps_per_second": 1.0,
+                "final_return": 0.0}
+
+    monkeypatch.setattr(vs_imitation, "ensure_venv", lambda path: "python")
+    monkeypatch.setattr(vs_imitation, "venv_versions", lambda python: {})
+    monkeypatch.setattr(vs_imitation, "run_theirs", fake_theirs)
+    out = tmp_path / "r.json"
+    vs_imitation.main(["--sides", "theirs", "--generators", "trpo", "--their-seeds", "3", "--seed", "4",
+                       "--concurrent", "--out", str(out)])
+    saved = json.loads(out.read_text())
+    assert [r["seed"] for r in saved["results"]["theirs"]] == [4, 5, 6]
+    assert saved["settings"]["concurrent"] is True and set(saved["settings"]["load_average"]) == {
+        "start", "end", "cpu_count", "loaded"}
