@@ -288,8 +288,8 @@ def run(args) -> dict:
             curve.append({"round": rounds, "env_steps": env_steps, "train_seconds": train_seconds,
                           "return_mean": mean, "return_std": std})
             if args.verbose:
-                print(f"  {args.generator}: {env_steps:8d} steps  {train_seconds:7.1f} s  return {mean:7.2f} +- "
-                      f"{std:6.2f}", flush=True)
+                print(f"  {args.generator} seed {args.seed}: {env_steps:8d} steps  {train_seconds:7.1f} s  "
+                      f"return {mean:7.2f} +- {std:6.2f}", flush=True)
             if threshold_reached is None and normalized(mean, expert_score, random_score) >= args.fraction:
                 threshold_reached = len(curve) - 1
                 if args.stop_at_threshold:

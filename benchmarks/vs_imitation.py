@@ -72,9 +72,11 @@ VENV_DEFAULT = os.environ.get("SIMILE_IMITATION_VENV", "/tmp/imitation-venv")
 # torch first and alone: on this machine pip's find-links holds the CPU build of 2.13.0, which
 # then satisfies imitation's `torch>=1.4` (elsewhere `torch==2.13.0` from PyPI is the CUDA build).
 TORCH_REQUIREMENT = "torch==2.13.0"
-# mujoco: gymnasium 0.29's Hopper-v4 (its `mujoco` extra, which imitation does not pull in)
-VENV_REQUIREMENTS = ("imitation==1.0.1", "stable-baselines3==2.2.1", "sb3-contrib==2.2.1", "mujoco==3.1.6", "numpy<2")
-VENV_CHECK = "import torch, imitation, stable_baselines3, sb3_contrib, gymnasium, mujoco"
+# mujoco and imageio: gymnasium 0.29's Hopper-v4 (its `mujoco` extra, which imitation does not pull in;
+# its MujocoEnv imports imageio for rendering even when nothing is rendered)
+VENV_REQUIREMENTS = ("imitation==1.0.1", "stable-baselines3==2.2.1", "sb3-contrib==2.2.1", "mujoco==3.1.6",
+                     "imageio==2.38.2", "numpy<2")
+VENV_CHECK = "import torch, imitation, stable_baselines3, sb3_contrib, gymnasium, mujoco, imageio"
 THEIR_SCRIPT = os.path.join(HERE, "imitation_gail.py")
 # our task -> (gymnasium id, episode length) of the same task on imitation's side
 THEIR_ENVS = {"cartpole": ("CartPole-v1", 200), "hopper": ("Hopper-v4", 1000)}
@@ -88,8 +90,8 @@ def _venv_works(python: str) -> bool:
 
 def ensure_venv(path: str = VENV_DEFAULT, log=print) -> str:
     """The python of a virtual environment at `path` holding imitation 1.0.1, stable-baselines3 and
-    sb3-contrib 2.2.1, mujoco 3.1.6 and torch 2.13.0; creates it (or completes it) with pip when it is missing.
-    Never touches the project's own environment."""
+    sb3-contrib 2.2.1, mujoco 3.1.6, imageio 2.38.2 and torch 2.13.0; creates it (or completes it) with
+    pip when it is missing. Never touches the project's own environment."""
     python = os.path.join(path, "bin", "python")
     if _venv_works(python):
         return python
@@ -184,7 +186,8 @@ def run_ours(method: str, demos, args, seeds: int = 1, fisher_fraction: float = 
                       "return_std": returns.std(axis=1).tolist() if seeds > 1 else float(returns.std())})
         if args.verbose:
             log(f"  {_label(method, fisher_fraction)} x{seeds}: it {(b + 1) * config.eval_every:4d}  "
-                f"{train_seconds:7.1f} s  return {np.mean(mean):7.2f}")
+                f"{train_seconds:7.1f} s  return {np.mean(mean):7.2f}"
+                + (f"  per seed {' '.join(f'{m:.1f}' for m in mean)}" if seeds > 1 else ""), flush=True)
         if train_seconds >= args.max_seconds:
             break
         if args.stop_at_threshold and normalized(mean, config.expert_score, config.random_score).min() >= args.fraction:

@@ -213,6 +213,19 @@ def expert_stream(obs, actions, lengths) -> tuple[np.ndarray, np.ndarray, np.nda
     return obs[real], actions[real], reset[real]
 
 
+def sample_expert_steps(key: jax.Array, obs: jax.Array, actions: jax.Array, reset: jax.Array,
+                        window: int, num_windows: int) -> SequenceBatch:
+    """`window * num_windows` expert steps drawn independently and uniformly from the N, laid out as
+    `num_windows` windows of `window` steps (time-major, [W, num_windows]) with the carry reset at
+    every step: the expert batch of a classifier that reads each step alone (an MLP torso without
+    fusion), as GAIL's code and `imitation` draw theirs. Arguments as `sample_expert_windows`
+    (`reset` is unused: every step starts afresh)."""
+    del reset
+    t = jax.random.randint(key, (window, num_windows), 0, obs.shape[0])
+    ones = jnp.ones(t.shape, jnp.float32)
+    return SequenceBatch(obs[t], actions[t], ones, ones)
+
+
 def sample_expert_windows(key: jax.Array, obs: jax.Array, actions: jax.Array, reset: jax.Array,
                           window: int, num_windows: int) -> SequenceBatch:
     """`num_windows` random windows of `window` consecutive expert steps, time-major.

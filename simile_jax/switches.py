@@ -17,6 +17,7 @@ FusionReward = Literal["alpha", "uniform"]
 FusionAlphas = Literal["sequential", "independent", "greedy"]
 RewardTiming = Literal["after-update", "before-update"]
 RewardForm = Literal["positive", "negative"]
+ExpertBatch = Literal["windows", "steps"]
 
 
 def check(name: str, value, switch) -> None:

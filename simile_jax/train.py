@@ -83,6 +83,11 @@ class TrainConfig:
     # W, steps per window of the classifier (its LSTM starts each window afresh; AdaBoost fuses W
     # per-step outputs): a divisor of T, each env's T steps cut into T / W windows; 0: W = T
     classifier_window: int = _static(0)
+    # how each iteration's B T expert steps are drawn: "windows" (B T / W windows of W consecutive
+    # steps, what an LSTM classifier or AdaBoost fusion needs) or "steps" (each step drawn on its
+    # own, as GAIL's code and `imitation` do; only for a classifier that reads each step alone: an
+    # MLP torso without fusion)
+    expert_batch: switches.ExpertBatch = _static("windows")
     num_iterations: int = _static(100)  # total iterations of `train`
     eval_every: int = _static(10)  # iterations between evaluations on the true reward
     eval_episodes: int = _static(16)  # episodes per evaluation
@@ -120,6 +125,10 @@ def validate_config(config: TrainConfig) -> None:
     """Raises ValueError naming the field for an impossible configuration."""
     for name, switch in SWITCHES.items():
         switches.check(name, getattr(config, name), switch)
+    if config.expert_batch == "steps" and (config.classifier != "mlp" or config.fusion != "none"):
+        raise ValueError(f"expert_batch='steps' draws expert steps one by one, for a classifier that reads each "
+                         f"step alone; classifier {config.classifier!r} with fusion {config.fusion!r} reads windows: "
+                         "use expert_batch='windows'")
     if not isinstance(config.policy_prev_action, bool):
         raise ValueError(f"policy_prev_action must be True or False, got {config.policy_prev_action!r}")
     if not config.policy_prev_action and config.policy != "lstm":
@@ -384,8 +393,8 @@ def make_trainer(config: TrainConfig, env, mesh: jax.sharding.Mesh | None = None
 
     def learned_reward(state, traj, key, expert):
         policy_batch = policy_windows((traj.obs - expert.obs_mean) / expert.obs_std, traj.action, traj.reset, W)
-        expert_batch = classifier.sample_expert_windows(key, expert.obs, expert.actions, expert.reset, W,
-                                                        B * (T // W))
+        sample = classifier.sample_expert_steps if cfg.expert_batch == "steps" else classifier.sample_expert_windows
+        expert_batch = sample(key, expert.obs, expert.actions, expert.reset, W, B * (T // W))
         if cfg.reward_timing == "before-update":  # scored by the classifier as it was (GAIL's code)
             reward = learner.reward(state.classifier_state, policy_batch)
         classifier_state, metrics = learner.update(state.classifier_state, expert_batch, policy_batch)

@@ -398,3 +398,31 @@ def test_irl_negative_form_is_r_max_tanh_minus_r_max():
     assert np.ptp(h) > 0.1  # the scores vary, so the formula below is checked at many points
     np.testing.assert_allclose(r, 2.0 * np.tanh(h) - 2.0, rtol=1e-5, atol=1e-6)  # r_max tanh(h) - r_max
     assert np.all(r <= 0) and np.all(r >= -4.0)
+
+
+def test_sample_expert_steps_draws_each_step_on_its_own():
+    """GAIL's expert batch for an MLP discriminator: every step uniform over the N, independent of its
+    neighbours in the [W, N] layout (consecutive stream positions only by chance, ~1/N), reset everywhere."""
+    lengths = np.array([25, 8, 40])
+    n = int(lengths.sum())
+    obs = np.zeros((3, 40, 4), np.float32)
+    actions = np.zeros((3, 40), np.int32)
+    for k, length in enumerate(lengths):
+        obs[k, :length, 0] = k
+        obs[k, :length, 1] = np.arange(length)
+        actions[k, :length] = (np.arange(length) + k) % 2
+    stream = [jnp.asarray(x) for x in classifier.expert_stream(obs, actions, lengths)]
+    w, n_win = 10, 800
+    batch = jax.jit(classifier.sample_expert_steps, static_argnums=(4, 5))(jax.random.key(0), *stream, w, n_win)
+    assert batch.obs.shape == (w, n_win, 4) and batch.action.shape == (w, n_win)
+    np.testing.assert_array_equal(batch.mask, np.ones((w, n_win)))
+    np.testing.assert_array_equal(batch.reset, np.ones((w, n_win)))
+    offset = np.concatenate([[0], np.cumsum(lengths)[:-1]])
+    k, t = np.asarray(batch.obs[..., 0]).astype(int), np.asarray(batch.obs[..., 1]).astype(int)
+    np.testing.assert_array_equal(batch.action, (t + k) % 2)  # each drawn step keeps its own action
+    pos = offset[k] + t
+    counts = np.bincount(pos.ravel(), minlength=n)  # uniform (chi-square, 72 d.o.f., 99.9% level: 116.1)
+    chi2 = ((counts - w * n_win / n) ** 2 / (w * n_win / n)).sum()
+    assert chi2 < 116.1, chi2
+    consecutive = np.mean(pos[1:] == (pos[:-1] + 1) % n)
+    assert consecutive < 5.0 / n, consecutive  # windows would give 1.0
