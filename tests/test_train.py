@@ -359,7 +359,7 @@ def test_lstm_policy_without_prev_action_in_the_trainer(env):
         assert state.policy_params["torso"]["w_x"].shape == (rows, 4 * config.hidden_size)
 
 
-def test_expert_batch_steps_reaches_the_trainer(env, demos, monkeypatch):
+def test_expert_batch_steps_reaches_the_trainer(env, expert_data, monkeypatch):
     """`expert_batch="steps"` draws the iteration's B T expert steps one by one (traced only, not compiled);
     a classifier that reads windows (LSTM, or AdaBoost fusion) refuses it."""
     calls = []
@@ -367,11 +367,11 @@ def test_expert_batch_steps_reaches_the_trainer(env, demos, monkeypatch):
         original = getattr(classifier, name)
         monkeypatch.setattr(classifier, name, lambda *a, _f=original, _n=name: calls.append((_n, a[4:])) or _f(*a))
     config = small_config(method="gail", expert_batch="steps")
-    trainer = train.make_trainer(config, env, demos)
-    jax.eval_shape(trainer.iteration, jax.eval_shape(trainer.init, jax.random.key(0)))
+    trainer = train.make_trainer(config, env)
+    jax.eval_shape(trainer.iteration, jax.eval_shape(trainer.init, jax.random.key(0)), expert_data)
     assert calls == [("sample_expert_steps", (config.rollout_length, config.num_envs))]
     for changes in (dict(classifier="lstm"), dict(fusion="adaboost"), SIMILE):
         with pytest.raises(ValueError, match="expert_batch='steps'"):
-            train.make_trainer(small_config(**{"method": "gail", "expert_batch": "steps", **changes}), env, demos)
+            train.make_trainer(small_config(**{"method": "gail", "expert_batch": "steps", **changes}), env)
     with pytest.raises(ValueError, match="unknown expert_batch"):
-        train.make_trainer(small_config(expert_batch="iid"), env, demos)
+        train.make_trainer(small_config(expert_batch="iid"), env)
