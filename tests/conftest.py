@@ -5,7 +5,10 @@ import tempfile
 # The suite compiles far more than it runs. XLA's cheapest CPU settings (cheaper, not different, code)
 # took the whole suite on the 2-core CPU from 12:29 to 10:54 (benchmarks/NOTES.md); a test that runs
 # a long program asks for XLA's default optimisation with `jax.jit(..., compiler_options=OPTIMISED)`.
-FAST_CPU_COMPILE = ("--xla_backend_optimization_level=0", "--xla_llvm_disable_expensive_passes=true")
+# XLA's older loop emitters in place of its fusion emitters (the same ops, emitted another way) compile
+# the small GAIL+SIMILE iteration of test_train.py in 2.7 s of CPU against 6.5 s, and run it as fast.
+FAST_CPU_COMPILE = ("--xla_backend_optimization_level=0", "--xla_llvm_disable_expensive_passes=true",
+                    "--xla_cpu_use_fusion_emitters=false")
 OPTIMISED = {"xla_backend_optimization_level": 2, "xla_llvm_disable_expensive_passes": False}
 
 

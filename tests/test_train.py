@@ -100,16 +100,20 @@ def test_demonstrations_passed_as_an_argument_are_not_in_the_program(env, demos)
     expert, big = train.expert_data(demos, env), train.expert_data(tiled, env)
     state = jax.jit(trainer.init)(jax.random.key(3))
 
-    def text(e):
-        return jax.jit(trainer.iteration).lower(state, e).as_text()
+    # compiled with XLA's default emitters, as outside the tests: with the suite's loop emitters
+    # (conftest.py) a leaf computed from the constants folds 1 ulp away from the one from the arguments
+    options = {"xla_cpu_use_fusion_emitters": True}
 
-    def closed_text(e):
-        return jax.jit(lambda s: trainer.iteration(s, e)).lower(state).as_text()
+    def lower(e):
+        return jax.jit(trainer.iteration, compiler_options=options).lower(state, e)
 
-    assert len(text(big)) - len(text(expert)) < 1000  # the shapes' digits only
-    assert len(closed_text(big)) > len(closed_text(expert)) + 40 * demos.obs.size  # the closed-over demos, in text
-    closed = jax.jit(lambda s: trainer.iteration(s, expert))(state)
-    passed = jax.jit(trainer.iteration)(state, expert)
+    def lower_closed(e):
+        return jax.jit(lambda s: trainer.iteration(s, e), compiler_options=options).lower(state)
+
+    assert len(lower(big).as_text()) - len(lower(expert).as_text()) < 1000  # the shapes' digits only
+    assert len(lower_closed(big).as_text()) > len(lower_closed(expert).as_text()) + 40 * demos.obs.size  # in text
+    closed = lower_closed(expert).compile()(state)
+    passed = lower(expert).compile()(state, expert)
     for a, b in zip(jax.tree.leaves(closed), jax.tree.leaves(passed), strict=True):
         if not jax.dtypes.issubdtype(a.dtype, jax.dtypes.prng_key):
             np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
