@@ -76,15 +76,26 @@ def test_the_flag_reaches_train_expert_and_reproduce():
         assert parser.parse_args([*argv, "--checkpoint-without-envs"]).checkpoint_envs is False
 
 
-def test_the_summary_says_whether_checkpoints_held_the_envs(tmp_path):
+def test_the_summary_says_whether_checkpoints_held_the_envs(monkeypatch):
+    """`train_imitation` hands `checkpoint_envs` to `run_training` and records it in the summary. A stand-in
+    `run_training` (one evaluation, no training): what the setting does there is the tests above."""
     from simile_jax import assets, data
 
+    handed = []
+
+    def run_training(config, *args, checkpoint_envs=True, **kwargs):
+        handed.append(checkpoint_envs)
+        evals = {"eval/iteration": np.ones((1, 1), np.int32), "eval/return_mean": np.zeros((1, 1)),
+                 "eval/return_std": np.zeros((1, 1))}
+        return None, {"eval": evals, "chunk_seconds": np.ones(1), "calls": []}
+
+    monkeypatch.setattr(runner, "run_training", run_training)
     demos = data.load_demos(assets.demos_path("cartpole"))
-    summary = runner.train_imitation("cartpole", "gail", envs.make("cartpole"), demos, seeds=1, out=None,
-                                     log=lambda *_: None, checkpoint_dir=tmp_path / "checkpoints",
-                                     checkpoint_envs=False, num_envs=4, rollout_length=8, hidden_size=8,
-                                     num_iterations=1, eval_every=1, eval_episodes=1)
-    assert summary["checkpoint_envs"] is False
+    for checkpoint_envs in (False, True):
+        summary = runner.train_imitation("cartpole", "gail", envs.make("cartpole"), demos, seeds=1, out=None,
+                                         log=lambda *_: None, checkpoint_envs=checkpoint_envs, num_iterations=1,
+                                         eval_every=1)
+        assert summary["checkpoint_envs"] is checkpoint_envs and handed[-1] is checkpoint_envs
 
 
 def test_a_damaged_call_record_is_refused_and_left_alone(tmp_path):
