@@ -64,20 +64,22 @@ def test_cli_demos_of_a_po_task_from_the_full_state_expert(tmp_path, capsys):
     assert demos.obs.shape[-1] == 2 and demos.metadata["expert_task"] == "cartpole"
 
 
+# `expert` at a tiny size; every call here runs the same programs (max_kl is not the default 0.01, to be
+# seen in what the run records), so only the first compiles them.
+TINY_EXPERT = ["expert", "--env", "cartpole", "--num-envs", "8", "--rollout-length", "5", "--eval-every", "2",
+               "--eval-episodes", "2", "--max-kl", "0.02"]
+
+
 def test_cli_expert_trains_saves_and_records_its_settings(tmp_path, capsys):
     """The `expert` command end to end at a tiny size: a loadable policy and an evaluation JSON that
     names the TRPO settings it ran with."""
-    import json
-
-    from simile_jax import cli
-
     out = tmp_path / "expert"
-    argv = ["expert", "--env", "cartpole", "--out", str(out), "--iterations", "3", "--num-envs", "8",
-            "--eval-every", "3", "--eval-episodes", "4", "--max-kl", "0.02", "--checkpoint-every", "0"]
+    argv = [*TINY_EXPERT, "--out", str(out), "--iterations", "2", "--checkpoint-every", "0"]
     assert cli.main(argv) == 0, capsys.readouterr().err
     evaluation = json.loads((out / "evaluation.json").read_text())
-    assert evaluation["iterations"] == 3 and evaluation["num_envs"] == 8 and evaluation["max_kl"] == 0.02
-    assert evaluation["episodes"] == 4 and np.isfinite(evaluation["return_mean"])
+    assert evaluation["iterations"] == 2 and evaluation["num_envs"] == 8 and evaluation["max_kl"] == 0.02
+    assert evaluation["rollout_length"] == 5 and evaluation["episodes"] == 2
+    assert np.isfinite(evaluation["return_mean"])
     _, _, _, meta = policy_io.load_policy(out, task="cartpole")
     assert meta["max_kl"] == 0.02 and meta["trained_by"] == "trpo"
 
@@ -99,8 +101,7 @@ def test_cli_expert_stops_at_max_seconds_and_resumes_to_the_same_expert(tmp_path
     """`--max-seconds` stops after the first evaluation block past the budget and saves the expert as
     it is; `--resume` continues to `--iterations` and ends with the parameters of an uninterrupted run."""
     def expert(out, *extra):
-        argv = ["expert", "--env", "cartpole", "--out", str(out), "--iterations", "6", "--num-envs", "8",
-                "--rollout-length", "5", "--eval-every", "2", "--eval-episodes", "2", *extra]
+        argv = [*TINY_EXPERT, "--out", str(out), "--iterations", "6", *extra]
         assert cli.main(argv) == 0, capsys.readouterr().err
         return json.loads((out / "evaluation.json").read_text())
 
