@@ -7,9 +7,10 @@ Three groups:
 - the numerical guards: NaN observations counted in the metrics and rejected by TRPO (one jitted
   iteration), and the host's stop on a non-finite state;
 - `simile-jax train` in subprocesses: killed with SIGKILL three times and resumed, equal bitwise to
-  an uninterrupted run; two uninterrupted runs of one seed equal bitwise, another seed differs; a
-  run diverging to NaN stops with one line and keeps its last good checkpoint. The subprocesses
-  share one persistent XLA compilation cache, so only the first compiles.
+  an uninterrupted run (so runs of one seed are deterministic across processes), another seed
+  differs; a run diverging to NaN stops with one line and keeps its last good checkpoint. The
+  subprocesses and this process share the session's XLA compilation cache (conftest.py), so only the
+  first subprocess compiles.
 """
 
 import csv
@@ -288,14 +289,11 @@ TIMEOUT = 240
 _runs = itertools.count()
 
 
-@pytest.fixture(scope="module")
-def cache(tmp_path_factory):
-    return tmp_path_factory.mktemp("xla_cache")
-
-
-def start(cache, out, *extra, stall=None):
-    env = dict(os.environ, PYTHONUNBUFFERED="1", JAX_PLATFORMS="cpu", JAX_COMPILATION_CACHE_DIR=str(cache),
-               JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0", JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES="0")
+def start(out, *extra, stall=None):
+    """`simile-jax TINY --out out extra` in a child process; its compilation cache is the session's
+    (`JAX_COMPILATION_CACHE_DIR`, set by conftest.py), so it loads what another process compiled."""
+    assert os.environ.get("JAX_COMPILATION_CACHE_DIR"), "conftest.py sets the session's compilation cache"
+    env = dict(os.environ, PYTHONUNBUFFERED="1", JAX_PLATFORMS="cpu", JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES="0")
     env.pop("SIMILE_JAX_TEST_STALL_STEP", None)
     if stall is not None:
         env["SIMILE_JAX_TEST_STALL_STEP"] = str(stall)
@@ -339,8 +337,8 @@ def orbax_writing(directory):
     return lambda: directory.is_dir() and any(".orbax-checkpoint-tmp" in p.name for p in directory.iterdir())
 
 
-def run_to_end(cache, out, *extra):
-    proc = start(cache, out, *extra)
+def run_to_end(out, *extra):
+    proc = start(out, *extra)
     out_text, err = finish(proc)
     assert proc.returncode == 0, out_text + err
     return out_text, err
@@ -369,32 +367,32 @@ def assert_same_run(a, b):
 
 
 @pytest.fixture(scope="module")
-def reference(cache, tmp_path_factory):
+def reference(tmp_path_factory):
     """An uninterrupted run (the first subprocess: it fills the compilation cache)."""
     out = tmp_path_factory.mktemp("reference") / "run"
-    text, _ = run_to_end(cache, out)
+    text, _ = run_to_end(out)
     assert f"checkpoint: saved iteration {ITERATIONS}" in text
     return out
 
 
-def test_killed_three_times_and_resumed_equals_an_uninterrupted_run(cache, reference, tmp_path):
+def test_killed_three_times_and_resumed_equals_an_uninterrupted_run(reference, tmp_path):
     out = tmp_path / "run"
     ckpts = out / "checkpoints"
     # 1: killed while orbax writes step 3 (its temporary folder exists).
-    kill_at(start(cache, out), f"iter    3/{ITERATIONS}", until=orbax_writing(ckpts))
+    kill_at(start(out), f"iter    3/{ITERATIONS}", until=orbax_writing(ckpts))
     first = checkpoint.steps_in(ckpts)
     assert first == [1, 2] and orbax_writing(ckpts)(), sorted(p.name for p in ckpts.iterdir())
     # 2: resumed, then killed while saving step 5: orbax has written it, its manifest is not written.
-    text, _ = kill_at(start(cache, out, "--resume", stall=5), "STALL 5")
+    text, _ = kill_at(start(out, "--resume", stall=5), "STALL 5")
     assert "resuming from iteration 2/" in text
     assert checkpoint.steps_in(ckpts) == [4, 5] and not (ckpts / "5" / checkpoint.MANIFEST).exists()
     assert not orbax_writing(ckpts)()  # the unfinished write of step 3 was cleaned up
     # 3: resumed: step 5 is skipped with a warning, step 4 restored; killed as it starts computing.
-    text, err = kill_at(start(cache, out, "--resume"), "resuming from iteration")
+    text, err = kill_at(start(out, "--resume"), "resuming from iteration")
     assert "resuming from iteration 4/" in text and "5.damaged" in text, text
     assert "CheckpointWarning: checkpoint step 5 is damaged" in err and "manifest.json is missing" in err, err
     # Resumed to the end.
-    text, _ = run_to_end(cache, out, "--resume")
+    text, _ = run_to_end(out, "--resume")
     assert "resuming from iteration 4/" in text and f"checkpoint: saved iteration {ITERATIONS}" in text
     assert checkpoint.steps_in(ckpts) == [5, 6] and (ckpts / "5.damaged").is_dir()
     assert_same_run(out, reference)
@@ -405,10 +403,10 @@ def test_killed_three_times_and_resumed_equals_an_uninterrupted_run(cache, refer
     assert [(c["from_iteration"], c["to_iteration"]) for c in reference_calls] == [(0, ITERATIONS)]
 
 
-def test_same_seed_is_bitwise_equal_and_another_seed_differs(cache, reference, tmp_path):
-    run_to_end(cache, tmp_path / "again")
-    assert_same_run(tmp_path / "again", reference)
-    run_to_end(cache, tmp_path / "seed1", "--seed", "1")
+def test_another_seed_differs_and_a_healthy_run_trips_no_guard(reference, tmp_path):
+    """(Another run of the reference's seed equals it bitwise: the killed and resumed run of
+    `test_killed_three_times_and_resumed_equals_an_uninterrupted_run` is one, in four processes.)"""
+    run_to_end(tmp_path / "seed1", "--seed", "1")
     state_0, _, run = final_checkpoint(reference)
     state_1, _, _ = final_checkpoint(tmp_path / "seed1")
     policy = [k for k in state_0 if run["state"][int(k)][0].startswith(".policy_params")]
@@ -423,7 +421,7 @@ def test_same_seed_is_bitwise_equal_and_another_seed_differs(cache, reference, t
     assert all(float(row[name]) == 0 for row in rows for name in guards)
 
 
-def test_a_diverging_run_stops_with_one_line_and_keeps_its_last_good_checkpoint(cache, reference, tmp_path):
+def test_a_diverging_run_stops_with_one_line_and_keeps_its_last_good_checkpoint(reference, tmp_path):
     """Resumed from a checkpoint whose value-net head is scaled by 1e37 (finite): the next chunk's
     value regression overflows; the run stops before saving, exit status 1, one error line."""
     out = tmp_path / "run"
@@ -436,7 +434,7 @@ def test_a_diverging_run_stops_with_one_line_and_keeps_its_last_good_checkpoint(
         assert np.isfinite(state[head]).all()
         ck.quarantine(None)
         ck.write(5, state, history, run)
-    proc = start(cache, out, "--resume")
+    proc = start(out, "--resume")
     text, err = finish(proc)
     assert proc.returncode == 1, text + err
     (line,) = [x for x in err.splitlines() if x.startswith("simile-jax")]
