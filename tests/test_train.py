@@ -44,7 +44,11 @@ SIMILE = dict(method="gail", policy="lstm", classifier="lstm", fusion="adaboost"
 
 
 def test_iteration_compiles_once_without_host_callbacks(env, expert_data):
-    trainer = train.make_trainer(small_config(**SIMILE), env)
+    """Three calls of the jitted iteration trace it once; its program holds no host callback. With the
+    Fisher from a quarter of the envs (2 of 8), the full-batch line search still accepts steps within the
+    KL bound (the MLP's case: `test_hyperparameters_are_traced_leaves`)."""
+    config = small_config(**SIMILE, fisher_fraction=0.25)
+    trainer = train.make_trainer(config, env)
     traces = []
 
     def counted(state, expert):
@@ -53,14 +57,18 @@ def test_iteration_compiles_once_without_host_callbacks(env, expert_data):
 
     step = jax.jit(counted)
     state = jax.jit(trainer.init)(jax.random.key(0))
-    state, _ = step(state, expert_data)
-    state, metrics = step(state, expert_data)
-    jax.block_until_ready(state)
+    kl, accepted = [], []
+    for _ in range(3):
+        state, metrics = step(state, expert_data)
+        kl.append(float(metrics["trpo/kl"]))
+        accepted.append(float(metrics["trpo/accepted"]))
     assert len(traces) == 1
     hlo = jax.jit(trainer.iteration).lower(state, expert_data).as_text()
     for marker in ("callback", "host_compute", "outfeed", "infeed"):
         assert marker not in hlo.lower(), f"the iteration's program holds a {marker}"
-    assert np.isfinite(float(metrics["trpo/kl"]))
+    kl, accepted = np.array(kl), np.array(accepted)
+    assert np.all(np.isfinite(kl)) and accepted.sum() >= 1, "no step accepted in 3 iterations"
+    assert np.all(kl[accepted > 0] <= float(config.max_kl) * (1 + 1e-4)), kl
 
 
 @pytest.mark.parametrize("switches", [SIMILE, dict(method="irl")], ids=["gail+simile", "irl"])
@@ -121,8 +129,9 @@ def test_demonstrations_passed_as_an_argument_are_not_in_the_program(env, demos)
 
 def test_hyperparameters_are_traced_leaves(env, expert_data):
     """A sweep vmaps over learning rates and coefficients in one program: each lane uses its own
-    classifier learning rate, and its own KL bound (varied alone, with the same key)."""
-    config = small_config(method="gail")
+    classifier learning rate, and its own KL bound (varied alone, with the same key). The MLP policy's
+    Fisher comes from a quarter of the envs: the line search still keeps each lane's steps in its bound."""
+    config = small_config(method="gail", fisher_fraction=0.25)
 
     def run(lr, max_kl):
         return train.make_train(config.replace(classifier_lr=lr, max_kl=max_kl), env)(jax.random.key(0), expert_data)
@@ -170,19 +179,6 @@ def test_sampling_blocks():
     assert train.fisher_env_count(0.01, 8) == 1
     assert train.value_blocks(64, 10, 4) == 8 and train.value_blocks(6, 5, 3) == 2
     assert train.value_blocks(8, 1, 2) == 4  # 8 rows: 4 blocks of 2, one row per minibatch each
-
-
-def test_fisher_fraction_keeps_the_trust_region(env, expert_data):
-    """A Fisher from a quarter of the envs (2 of 8) still gives steps that the full-batch line search
-    accepts within the KL bound, for the LSTM policy and the MLP."""
-    for switches in (SIMILE, dict(method="gail")):
-        config = small_config(**switches, fisher_fraction=0.25)
-        trainer = train.make_trainer(config, env)
-        state = jax.jit(trainer.init)(jax.random.key(0))
-        _, metrics = jax.jit(lambda s: jax.lax.scan(lambda c, _: trainer.iteration(c, expert_data), s, None, 3))(state)
-        kl, accepted = np.asarray(metrics["trpo/kl"]), np.asarray(metrics["trpo/accepted"])
-        assert accepted.sum() >= 1, f"{switches}: no step accepted in 3 iterations"
-        assert np.all(kl[accepted > 0] <= float(config.max_kl) * (1 + 1e-4)), kl
 
 
 def test_iterations_to_fraction():
