@@ -179,24 +179,6 @@ def test_po_variants_keep_the_joint_positions():
     assert envs.make("hopper-po", exclude_current_positions_from_observation=False).observation_size == 6
 
 
-def test_hopper_po_jit_vmap_batch2_with_heavier_torso():
-    env = envs.make("hopper-po", episode_length=2, torso_mass_scale=1.5)
-    keep = list(env.task.keep)
-    reset = jax.jit(jax.vmap(env.reset), compiler_options=FAST_COMPILE)
-    vstep = jax.jit(jax.vmap(env.step), compiler_options=FAST_COMPILE)
-    state = reset(jax.random.split(jax.random.PRNGKey(0), 2))
-    actions = jax.random.uniform(jax.random.PRNGKey(1), (3, 2, env.action_size), minval=-1.0, maxval=1.0)
-    states = [state]
-    for a in actions:
-        states.append(vstep(states[-1], a))
-    for s in states:
-        assert s.obs.shape == (2, 5) and _finite(s)
-        np.testing.assert_array_equal(s.obs, np.asarray(s.core.obs)[:, keep])  # core.obs: Brax's full obs
-    s1 = states[1]
-    np.testing.assert_array_equal(s1.final_obs[s1.done == 0], np.asarray(s1.core.obs)[s1.done == 0][:, keep])
-    assert np.all(np.asarray(states[2].done) == 1.0)
-
-
 def test_ant_starts_at_the_height_of_its_xml_body():
     """Brax's ant.xml starts the torso at 0.55 (`init_qpos`), legs in the floor, and 14% of zero-action
     episodes end within 60 steps; from ours, 0.75 (its body's XML height, gymnasium's Ant-v5), none do

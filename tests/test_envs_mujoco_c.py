@@ -87,6 +87,28 @@ def test_vmapped_seeds_and_checkpoint_round_trip(tmp_path):
         np.testing.assert_array_equal(a, b)
 
 
+def test_hopper_po_with_heavier_torso_observes_the_kept_columns():
+    """hopper-po over the C library with `torso_mass_scale` (once an MJX test; the PO wrapper and the mass
+    are the same code over either backend, test_envs_mjx.py checks the mass and the kept indices): each
+    observation is the kept columns of the Brax state's full one, also at the auto-reset."""
+    env = envs.make("hopper-po", episode_length=2, torso_mass_scale=1.5, backend="mujoco")
+    heavy, plain = env.task.task.brax_env.sys.mj_model, envs.make("hopper").task.brax_env.sys.mj_model
+    torso = plain.body("torso").id
+    assert heavy.body_mass[torso] == 1.5 * plain.body_mass[torso]
+    keep = list(env.task.keep)
+    reset = jax.jit(jax.vmap(env.reset), compiler_options=FAST_COMPILE)
+    vstep = jax.jit(jax.vmap(env.step), compiler_options=FAST_COMPILE)
+    states = [reset(jax.random.split(jax.random.PRNGKey(0), 2))]
+    for a in jax.random.uniform(jax.random.PRNGKey(1), (3, 2, env.action_size), minval=-1.0, maxval=1.0):
+        states.append(vstep(states[-1], a))
+    for s in states:
+        assert s.obs.shape == (2, 5) and np.all(np.isfinite(np.asarray(s.obs)))
+        np.testing.assert_array_equal(s.obs, np.asarray(s.core.obs)[:, keep])  # core.obs: Brax's full obs
+    s1 = states[1]
+    np.testing.assert_array_equal(s1.final_obs[s1.done == 0], np.asarray(s1.core.obs)[s1.done == 0][:, keep])
+    assert np.all(np.asarray(states[2].done) == 1.0)
+
+
 def test_refusals(monkeypatch, capsys, tmp_path):
     """Several devices, and a backend for a classic task on the command line, are refused in one line."""
     env = envs.make("hopper", backend="mujoco")
