@@ -288,7 +288,8 @@ def test_held_out_expert_accuracy_scores_held_out_windows_and_moves_nothing_else
     assert "classifier/held_out_expert_accuracy" not in m_plain
     for a, b in zip(jax.tree.leaves(new_plain), jax.tree.leaves(new_scored), strict=True):
         if not jax.dtypes.issubdtype(a.dtype, jax.dtypes.prng_key):
-            np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-6, atol=1e-7)
+            # two programs (with and without the held-out scoring): XLA may order a sum differently
+            np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-5, atol=1e-7)
     # the reference: the held-out stream, the iteration's expert key folded with 1, the new parameters
     held_out = scored.held_out
     assert held_out[0].shape == (int(test_demos.lengths.sum()), 4)
