@@ -158,16 +158,21 @@ def test_expert_stream_lays_the_real_steps_end_to_end():
     np.testing.assert_array_equal(s_reset, [1, 0, 0, 1, 1, 0])
 
 
-def test_sample_expert_windows_cover_every_step_alike():
+def _labelled_stream():
+    """Three trajectories (25, 8, 40 steps) whose obs name their trajectory and step: lengths, the
+    stream's N steps, and the stream (obs, actions, reset) as jnp arrays."""
     lengths = np.array([25, 8, 40])
-    n = int(lengths.sum())
     obs = np.zeros((3, 40, 4), np.float32)
     actions = np.zeros((3, 40), np.int32)
     for k, length in enumerate(lengths):
         obs[k, :length, 0] = k
         obs[k, :length, 1] = np.arange(length)
         actions[k, :length] = (np.arange(length) + k) % 2
-    stream = [jnp.asarray(x) for x in classifier.expert_stream(obs, actions, lengths)]
+    return lengths, int(lengths.sum()), [jnp.asarray(x) for x in classifier.expert_stream(obs, actions, lengths)]
+
+
+def test_sample_expert_windows_cover_every_step_alike():
+    lengths, n, stream = _labelled_stream()
     n_win = 4000
     batch = jax.jit(classifier.sample_expert_windows, static_argnums=(4, 5))(jax.random.key(0), *stream, W, n_win)
     assert batch.obs.shape == (W, n_win, 4) and batch.action.shape == (W, n_win)
@@ -403,15 +408,7 @@ def test_irl_negative_form_is_r_max_tanh_minus_r_max():
 def test_sample_expert_steps_draws_each_step_on_its_own():
     """GAIL's expert batch for an MLP discriminator: every step uniform over the N, independent of its
     neighbours in the [W, N] layout (consecutive stream positions only by chance, ~1/N), reset everywhere."""
-    lengths = np.array([25, 8, 40])
-    n = int(lengths.sum())
-    obs = np.zeros((3, 40, 4), np.float32)
-    actions = np.zeros((3, 40), np.int32)
-    for k, length in enumerate(lengths):
-        obs[k, :length, 0] = k
-        obs[k, :length, 1] = np.arange(length)
-        actions[k, :length] = (np.arange(length) + k) % 2
-    stream = [jnp.asarray(x) for x in classifier.expert_stream(obs, actions, lengths)]
+    lengths, n, stream = _labelled_stream()
     w, n_win = 10, 800
     batch = jax.jit(classifier.sample_expert_steps, static_argnums=(4, 5))(jax.random.key(0), *stream, w, n_win)
     assert batch.obs.shape == (w, n_win, 4) and batch.action.shape == (w, n_win)
