@@ -747,10 +747,17 @@ def main(argv=None) -> int:
     from simile_jax import checkpoint, data, policy_io, runner
 
     _use_compilation_cache(getattr(args, "compilation_cache", True))
+    args.session = _Session(bar=sys.stdout.isatty() and args.command in ("train", "expert", "compare", "reproduce"))
     try:
-        with _Session(bar=sys.stdout.isatty() and args.command in ("train", "expert", "compare", "reproduce")) \
-                as args.session:
-            handlers[args.command](args)
+        with args.session:
+            try:
+                handlers[args.command](args)
+            except Exception as err:
+                # Ctrl-C that lands inside a C++ call (XLA compiling, a callback from it) can come out of
+                # it as another exception, with the KeyboardInterrupt only as its cause or not at all
+                if args.session.presses and not isinstance(err, Interrupted):
+                    raise KeyboardInterrupt from err
+                raise
     except (UsageError, FileExistsError, FileNotFoundError, data.DemoFormatError, policy_io.PolicyFileError,
             checkpoint.CheckpointError, ValueError) as err:
         print(f"simile-jax {args.command}: error: {err}", file=sys.stderr)

@@ -157,13 +157,37 @@ def test_ctrl_c_while_compiling_stops_at_once_and_overwrite_puts_the_old_run_bac
     before = sorted(p.relative_to(out) for p in out.rglob("*"))
     proc = start(*TINY, "--out", out, "--overwrite")
     text, err, seconds = interrupt_at(proc, "compiling")
-    assert proc.returncode == cli.EXIT_INTERRUPTED, (text, err)
+    assert proc.returncode == cli.EXIT_INTERRUPTED, f"{text}\n{err}"
     assert "Traceback" not in err, err
     assert "the earlier run in" in err and "is back in place" in err, err
     assert sorted(p.relative_to(out) for p in out.rglob("*")) == before
     assert (out / "evaluation.json").read_text() == '{"old": true}'
     assert not (tmp_path / ".run.replaced").exists()
     assert seconds < 30, seconds
+
+
+def test_ctrl_c_that_comes_out_of_a_cpp_call_as_another_exception_still_stops_cleanly(monkeypatch, capsys,
+                                                                                      tmp_path):
+    """A KeyboardInterrupt raised while XLA compiles can leave the C++ call as another exception (seen
+    once on a cold compile in CI): after Ctrl-C, any failure is the interrupt. Without Ctrl-C, it is not."""
+    def compile_cut_short(args):
+        try:
+            args.session._interrupt(signal.SIGINT, None)  # what Ctrl-C does before a chunk has finished
+        except KeyboardInterrupt as cause:
+            raise RuntimeError("an XLA call that Ctrl-C cut short") from cause
+
+    def compile_that_fails(args):
+        raise RuntimeError("a failure of its own")
+
+    argv = ["train", "--env", "cartpole", "--method", "gail", "--demos", assets.demos_path("cartpole"), "--out",
+            tmp_path / "run"]
+    monkeypatch.setattr(cli, "cmd_train", compile_cut_short)
+    assert cli.main(argv) == cli.EXIT_INTERRUPTED
+    err = capsys.readouterr().err
+    assert "simile-jax train: interrupted" in err and "Traceback" not in err, err
+    monkeypatch.setattr(cli, "cmd_train", compile_that_fails)
+    with pytest.raises(RuntimeError, match="a failure of its own"):
+        cli.main(argv)
 
 
 # ---------------------------------------------------------------------------------------------
