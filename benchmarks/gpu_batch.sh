@@ -198,7 +198,8 @@ PI) # issue 38: the pilot of SIMILE's readings on MuJoCo at the protocol's batch
     # GPU, each (TASK, METHOD) its own process with 3 seeds vmapped, memory split as EX's:
     #   bash benchmarks/gpu_batch.sh PI SECONDS TASK METHOD...
     # (in the env: ENVS=1024 ROLLOUT=50 ITERS=200 SEEDS=3 EVAL_EVERY=20 FISHER=0.1 MARGIN=200
-    # DEMOS_DIR=experiments/demos). The task's defaults otherwise (classifier_lr 1e-4 on MuJoCo), the
+    # DEMOS_DIR=experiments/demos; EXTRA adds train options to every run and SUFFIX to its name, e.g.
+    # EXTRA="--classifier-window 5" SUFFIX=-window5). The task's defaults otherwise (classifier_lr 1e-4 on MuJoCo), the
     # Fisher on a tenth of the envs as the grid's [full]. SECONDS is the whole call's: each run stops after
     # the evaluation block that passes SECONDS - MARGIN of training (start-up before it; MARGIN covers
     # one more block, the save and the tar), checkpointed, and a hard timeout at SECONDS - 20 ends what is
@@ -211,6 +212,7 @@ PI) # issue 38: the pilot of SIMILE's readings on MuJoCo at the protocol's batch
     shift; seconds=$1; task=$2; shift 2; n=$#
     envs=${ENVS:-1024}; rollout=${ROLLOUT:-50}; iters=${ITERS:-200}; seeds=${SEEDS:-3}; every=${EVAL_EVERY:-20}
     fisher=${FISHER:-0.1}; margin=${MARGIN:-200}; demos=${DEMOS_DIR:-experiments/demos}/$task.npz
+    extra=${EXTRA:-}; suffix=${SUFFIX:-}
     budget=$((seconds - margin))
     if [ "$n" -lt 1 ] || [ "$n" -gt 7 ]; then echo "PI: give 1 to 7 methods (8 files come back), got $n"; exit 2; fi
     if [ "$budget" -lt 30 ]; then echo "PI: SECONDS ($seconds) must exceed MARGIN ($margin) by 30 or more"; exit 2; fi
@@ -219,7 +221,7 @@ PI) # issue 38: the pilot of SIMILE's readings on MuJoCo at the protocol's batch
     nvidia-smi --query-gpu=utilization.gpu,memory.used --format=csv,noheader -l 10 > "$OUT/gpu_util.csv" 2>&1 &
     smi=$!; pids=()
     for method in "$@"; do
-        name=${task}_${method//+/-}; dir=/tmp/pilot/$name; resume=--overwrite
+        name=${task}_${method//+/-}$suffix; dir=/tmp/pilot/$name; resume=--overwrite
         if [ -f "$STATE/pilot_$name.tar" ] && [ ! -d "$dir" ]; then tar -xf "$STATE/pilot_$name.tar" -C /tmp/pilot; fi
         if [ -f "$dir/evaluation.json" ]; then
             echo "== $name: finished earlier, not run"; tar -cf "$OUT/pilot_$name.tar" -C /tmp/pilot "$name"; continue
@@ -228,7 +230,7 @@ PI) # issue 38: the pilot of SIMILE's readings on MuJoCo at the protocol's batch
         ( export PYTHONUNBUFFERED=1 XLA_PYTHON_CLIENT_MEM_FRACTION=$(python3 -c "print(round(0.9/$n, 3))")
           timeout $((seconds - 20)) python3 -m simile_jax.cli train --env "$task" --method "$method" --seeds "$seeds" --demos "$demos" \
             --out "$dir" --iterations "$iters" --num-envs "$envs" --rollout-length "$rollout" --eval-every "$every" \
-            --fisher-fraction "$fisher" --checkpoint-without-envs --max-seconds "$budget" $resume 2>&1 \
+            --fisher-fraction "$fisher" --checkpoint-without-envs --max-seconds "$budget" $resume $extra 2>&1 \
             | grep --line-buffered -v "Failed to import" | while IFS= read -r line; do echo "$(date +%T) $line"; done \
             > "/tmp/pilot_$name.log"
           mkdir -p "$dir"; cp "/tmp/pilot_$name.log" "$dir/train_$(date +%H%M%S).log"
@@ -239,7 +241,7 @@ PI) # issue 38: the pilot of SIMILE's readings on MuJoCo at the protocol's batch
         pids+=($!)
     done
     [ ${#pids[@]} -gt 0 ] && wait "${pids[@]}"; kill $smi 2>/dev/null
-    for method in "$@"; do name=${task}_${method//+/-}; echo "== $name"; tail -3 "/tmp/pilot_$name.log" 2>/dev/null; done
+    for method in "$@"; do name=${task}_${method//+/-}$suffix; echo "== $name"; tail -3 "/tmp/pilot_$name.log" 2>/dev/null; done
     ls -l "$OUT"
     ;;
 *) echo "unknown part $1"; exit 2 ;;
