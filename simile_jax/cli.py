@@ -62,7 +62,8 @@ class _Session:
     progress bar of the iterations sits under the lines, fed by `progress` (a `run_training` progress_fn).
     Ctrl-C: the first, once a chunk has finished in a run that checkpoints (`waits`), asks the run to stop
     at the end of its chunk (`should_stop`), where it is checkpointed; otherwise, or the second time, it
-    stops at once (KeyboardInterrupt). `on_first_chunk` callables run after the first chunk of a run
+    stops at once (KeyboardInterrupt); after Ctrl-C any other failure of the command leaves the session
+    as a KeyboardInterrupt too. `on_first_chunk` callables run after the first chunk of a run
     (`outputs.OutputFolder.commit`).
     """
 
@@ -83,11 +84,15 @@ class _Session:
             self._bar.start()
         return self
 
-    def __exit__(self, *exc) -> None:
+    def __exit__(self, exc_type, exc, traceback) -> None:
         if self._bar is not None:
             self._bar.stop()
         if self._old_handler is not None:
             signal.signal(signal.SIGINT, self._old_handler)
+        # Ctrl-C that lands inside a C++ call (XLA compiling, a callback from it) can come out of it as
+        # another exception, with the KeyboardInterrupt only as its cause or not at all
+        if self.presses and isinstance(exc, Exception) and not isinstance(exc, Interrupted):
+            raise KeyboardInterrupt from exc
 
     def log(self, line: str) -> None:
         if self._bar is not None:
@@ -747,17 +752,10 @@ def main(argv=None) -> int:
     from simile_jax import checkpoint, data, policy_io, runner
 
     _use_compilation_cache(getattr(args, "compilation_cache", True))
-    args.session = _Session(bar=sys.stdout.isatty() and args.command in ("train", "expert", "compare", "reproduce"))
     try:
-        with args.session:
-            try:
-                handlers[args.command](args)
-            except Exception as err:
-                # Ctrl-C that lands inside a C++ call (XLA compiling, a callback from it) can come out of
-                # it as another exception, with the KeyboardInterrupt only as its cause or not at all
-                if args.session.presses and not isinstance(err, Interrupted):
-                    raise KeyboardInterrupt from err
-                raise
+        with _Session(bar=sys.stdout.isatty() and args.command in ("train", "expert", "compare", "reproduce")) \
+                as args.session:
+            handlers[args.command](args)
     except (UsageError, FileExistsError, FileNotFoundError, data.DemoFormatError, policy_io.PolicyFileError,
             checkpoint.CheckpointError, ValueError) as err:
         print(f"simile-jax {args.command}: error: {err}", file=sys.stderr)
