@@ -87,6 +87,45 @@ def test_vmapped_seeds_and_checkpoint_round_trip(tmp_path):
         np.testing.assert_array_equal(a, b)
 
 
+def test_auto_reset_runs_the_host_forward_only_where_episodes_end():
+    """`CPhysics.run` with ``where`` gives the unmasked rows' numbers there and zeros elsewhere; an `Env`
+    whose envs end their episodes at different steps (so that each auto-reset resets some of them) steps
+    exactly as it does when every env is reset on the host each step (the task without ``reset_where``)."""
+    env, plain = (envs.make("hopper", backend="mujoco", episode_length=3) for _ in range(2))
+    del plain.task.reset_where
+    physics, rng = env.task.physics, np.random.default_rng(0)
+    m = physics.model
+    q = m.qpos0 + 0.1 * rng.standard_normal((2, 3, m.nq))
+    qd, warm, ctrl = rng.standard_normal((2, 3, m.nv)), np.zeros((2, 3, m.nv)), np.zeros((2, 3, m.nu))
+    where = np.array([[True, False, True], [False, False, True]])
+    full = physics.run(0, q, qd, warm, ctrl)
+    for got, want in zip(physics.run(0, q, qd, warm, ctrl, where), full, strict=True):
+        np.testing.assert_array_equal(got[where], want[where])
+        assert got.shape == want.shape and not np.any(got[~where])
+    assert not any(np.any(o) for o in physics.run(0, q, qd, warm, ctrl, np.zeros((2, 3), bool)))
+
+    actions = jax.random.uniform(jax.random.key(2), (5, 4, env.action_size), minval=-1, maxval=1)
+
+    def rollout(env):
+        def run(actions):
+            state = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(0), 4))
+            state = state.replace(step_count=jnp.arange(4, dtype=jnp.int32) % 3)  # episodes end out of step
+
+            def body(state, action):
+                state = jax.vmap(env.step)(state, action)
+                return state, (state.obs, state.done, state.reward)
+
+            return jax.lax.scan(body, state, actions)[1]
+
+        return jax.jit(run, compiler_options=FAST_COMPILE)(actions)
+
+    got, want = rollout(env), rollout(plain)
+    done = np.asarray(got[1])
+    assert np.all((done.sum(axis=1) > 0) & (done.sum(axis=1) < 4)), done  # every step resets some envs, not all
+    for a, b in zip(got, want, strict=True):
+        np.testing.assert_array_equal(a, b)
+
+
 def test_hopper_po_with_heavier_torso_observes_the_kept_columns():
     """hopper-po over the C library with `torso_mass_scale` (once an MJX test; the PO wrapper and the mass
     are the same code over either backend, test_envs_mjx.py checks the mass and the kept indices): each

@@ -74,6 +74,11 @@ class Task(Protocol):
     ``reset(key) -> (core, obs)``; ``step(core, action) -> (core, obs, reward, terminated)`` with
     ``reward`` and ``terminated`` scalars (any float/bool dtype; `Env` casts them to float32).
     ``action`` is an int32 scalar for discrete tasks, float ``[action_size]`` in [-1, 1] otherwise.
+
+    A task may also have ``reset_where(key, where) -> (core, obs)``: ``reset(key)`` where the bool
+    scalar ``where`` is true, anything elsewhere. `Env.step` auto-resets through it (``where``: the
+    episode ended), so that a task whose reset is costly on the host (the ``mujoco`` backend's
+    ``mj_forward``) resets only the envs that need it.
     """
 
     name: str
@@ -130,6 +135,10 @@ class PartialObservation:
 
     def reset(self, key: jax.Array) -> tuple[Any, jax.Array]:
         core, obs = self.task.reset(key)
+        return core, self.observe(obs)
+
+    def reset_where(self, key: jax.Array, where: jax.Array) -> tuple[Any, jax.Array]:
+        core, obs = reset_where(self.task, key, where)
         return core, self.observe(obs)
 
     def step(self, core: Any, action: jax.Array) -> tuple[Any, jax.Array, jax.Array, jax.Array]:
@@ -194,6 +203,13 @@ def _strong(x: Any) -> jax.Array:
     """``x`` as an array of its own dtype, without a weak type."""
     x = jnp.asarray(x)
     return jnp.asarray(x, dtype=x.dtype)
+
+
+def reset_where(task: Task, key: jax.Array, where: jax.Array) -> tuple[Any, jax.Array]:
+    """``task.reset(key)`` where the bool scalar ``where`` is true (the task's ``reset_where`` if it has
+    one, which may leave anything elsewhere; else ``reset`` everywhere)."""
+    method = getattr(task, "reset_where", None)
+    return task.reset(key) if method is None else method(key, where)
 
 
 def _select(pred: jax.Array, on_true: Any, on_false: Any) -> Any:
@@ -285,7 +301,7 @@ class Env:
         episode_return = state.episode_return + reward
 
         key_next, key_reset = jax.random.split(state.key)
-        core_reset, obs_reset = self.task.reset(key_reset)
+        core_reset, obs_reset = reset_where(self.task, key_reset, done)
         core_reset = match_dtypes(core_reset, state.core)
         obs_reset = jnp.asarray(obs_reset, dtype=state.obs.dtype)
 

@@ -3,11 +3,13 @@
 `make_task` builds the same Brax env as `simile_jax.envs.mjx.make_task` (same model, frame skip,
 reset noise, observation, reward and termination code) and replaces only its two physics calls,
 ``pipeline_init(q, qd)`` and ``pipeline_step(pipeline_state, action)``, by one ``jax.pure_callback``
-each. The callback steps the batch with ``mujoco.mj_forward`` / ``mujoco.mj_step`` (float64, the frame
-skip's ``n_frames`` steps in one call) on host threads (``mujoco.batch.Batch``, MuJoCo's own batched
-stepper) and returns the fields Brax's env code reads; that code then runs in JAX unchanged. Under ``jax.vmap`` (envs,
-seeds, any number of batch axes) the callback is called once with the whole batch
-(``vmap_method="broadcast_all"``), so a jitted rollout stays one XLA program.
+each. The callback steps the batch with ``mujoco.mj_forward`` / ``mujoco.mj_step`` (float64, the
+frame skip's ``n_frames`` steps in one call) on host threads (``mujoco.batch.Batch``, MuJoCo's own
+batched stepper) and returns the fields Brax's env code reads; that code then runs in JAX unchanged.
+Under ``jax.vmap`` (envs, seeds, any number of batch axes) the callback is called once with the
+whole batch (``vmap_method="broadcast_all"``), so a jitted rollout stays one XLA program. The task's
+``reset_where(key, where)``, through which `Env.step` auto-resets every step, runs the host's
+``mj_forward`` only for the envs whose episode ended.
 
 The pipeline state (`PhysicsState`) is small: ``q``, ``qd``, ``x``, ``xd`` as Brax's MJX pipeline
 defines them (``x``, ``xd`` of the kinematics at the start of the last physics step, as MJX's and
@@ -150,13 +152,15 @@ class CPhysics:
             quat = qpos[:, a:a + 4]
             quat /= np.linalg.norm(quat, axis=1, keepdims=True)
 
-    def run(self, nstep: int, qpos, qvel, warm, ctrl):
+    def run(self, nstep: int, qpos, qvel, warm, ctrl, where=None):
         """``nstep`` physics steps (0: ``mj_forward`` only, joint quaternions normalized first) of each
         state of a batch, in numpy.
 
         Args:
           qpos ``[..., nq]``, qvel ``[..., nv]``, warm ``[..., nv]`` (``qacc_warmstart``), ctrl ``[..., nu]``:
             the same leading batch shape.
+          where: None, or bool ``[...]``: only the states where it is true are computed; the outputs of
+            the others are zeros.
 
         Returns:
           ``(qpos, qvel, qacc_warmstart, xpos [..., L, 3], xquat [..., L, 4], cvel [..., L, 6],
@@ -166,30 +170,43 @@ class CPhysics:
         batch = np.shape(qpos)[:-1]
         n = int(np.prod(batch, dtype=np.int64))
         dtype = np.asarray(qpos).dtype
-        if n == 0:
+        rows = slice(None) if where is None else np.flatnonzero(np.reshape(where, (n,)))
+        if n == 0 or (where is not None and rows.size == 0):
             return tuple(np.zeros(batch + s, dtype) for s in self._shapes())
         with self._lock:
             b = self._batch(n)
-            b.state[:] = self._default  # time, act, applied forces, mocap, ...: the model's defaults
+            b.state[rows] = self._default  # time, act, applied forces, mocap, ...: the model's defaults
             for name, value in (("qpos", qpos), ("qvel", qvel), ("qacc_warmstart", warm), ("ctrl", ctrl)):
-                b.bind(name)[:] = np.reshape(value, (n, -1))
+                b.bind(name)[rows] = np.reshape(value, (n, -1))[rows]
+            ids = None if where is None else rows
             if nstep == 0:
-                self._normalize_quaternions(b.bind("qpos"))
-                b.forward()
+                q = b.bind("qpos")[rows]  # a copy where rows are ids
+                self._normalize_quaternions(q)
+                b.bind("qpos")[rows] = q
+                b.forward(ids=ids)
             else:
-                b.step(nstep=nstep)
+                b.step(ids=ids, nstep=nstep)
             out = [b.bind(name) for name in ("qpos", "qvel", "qacc_warmstart")]
             out += [b.bind(name)[:, 1:] for name in ("xpos", "xquat", "cvel")]
             out.append(b.bind("subtree_com")[:, self._root])
+            if where is not None:  # the other rows hold earlier calls' values
+                full = [np.zeros((n,) + o.shape[1:], dtype) for o in out]
+                for f, o in zip(full, out, strict=True):
+                    f[rows] = o[rows]
+                out = full
             return tuple(np.asarray(o, dtype).reshape(batch + o.shape[1:]) for o in out)
 
-    def __call__(self, nstep: int, q, qd, warm, ctrl) -> PhysicsState:
-        """The same as `run`, called from JAX (traced arrays, one unbatched env; vmap batches it)."""
+    def __call__(self, nstep: int, q, qd, warm, ctrl, where=None) -> PhysicsState:
+        """The same as `run`, called from JAX (traced arrays, one unbatched env; vmap batches it).
+
+        ``where``: None, or a bool scalar: whether this env's state is needed (zeros where it is not).
+        """
         from brax import base
 
         result = [jax.ShapeDtypeStruct(s, q.dtype) for s in self._shapes()]
+        args = (q, qd, warm, ctrl) if where is None else (q, qd, warm, ctrl, jnp.asarray(where, bool))
         qpos, qvel, warm, xpos, xquat, cvel, root_com = jax.pure_callback(
-            lambda *a: self.run(nstep, *a), result, q, qd, warm, ctrl, vmap_method="broadcast_all")
+            lambda *a: self.run(nstep, *a), result, *args, vmap_method="broadcast_all")
         x = base.Transform(pos=xpos, rot=xquat)
         motion = base.Motion(vel=cvel[:, 3:], ang=cvel[:, :3])
         xd = base.Transform.create(pos=xpos - root_com).vmap().do(motion)
@@ -204,17 +221,27 @@ def make_task(name: str, **overrides):
     env = task.brax_env
     physics = CPhysics(c_model(env.sys), env._n_frames)
     nu, nv = int(env.sys.nu), int(env.sys.nv)
+    reset_mask = []  # while reset_where traces Brax's reset: its `where`
 
     def pipeline_init(q, qd, act=None, ctrl=None, *_):
         if act is not None and np.size(act):
             raise NotImplementedError("the mujoco backend does not take actuator activations")
         ctrl = jnp.zeros((nu,), q.dtype) if ctrl is None else ctrl
-        return physics(0, q, qd, jnp.zeros((nv,), q.dtype), ctrl)
+        return physics(0, q, qd, jnp.zeros((nv,), q.dtype), ctrl, where=reset_mask[-1] if reset_mask else None)
+
+    def reset_where(key, where):
+        """`Task.reset_where`: Brax's reset, its ``mj_forward`` run on the host only where ``where``."""
+        reset_mask.append(where)
+        try:
+            return task.reset(key)
+        finally:
+            reset_mask.pop()
 
     def pipeline_step(state, action):
         return physics(physics.n_frames, state.q, state.qd, state.qacc_warmstart, action.astype(state.q.dtype))
 
     env.pipeline_init, env.pipeline_step = pipeline_init, pipeline_step  # Brax's env code calls these
     task.physics = physics
+    task.reset_where = reset_where
     task.backend = "mujoco"
     return task
