@@ -167,17 +167,19 @@ class CPhysics:
           root_com [..., L, 3])`` in ``qpos``'s dtype (``xpos``... of the links, the world body left out;
           ``root_com``: ``subtree_com`` of each link's root body).
         """
-        batch = np.shape(qpos)[:-1]
+        # numpy views of the callback's arguments (JAX arrays: indexing one would dispatch a JAX op)
+        qpos, qvel, warm, ctrl = (np.asarray(a) for a in (qpos, qvel, warm, ctrl))
+        batch = qpos.shape[:-1]
         n = int(np.prod(batch, dtype=np.int64))
-        dtype = np.asarray(qpos).dtype
-        rows = slice(None) if where is None else np.flatnonzero(np.reshape(where, (n,)))
+        dtype = qpos.dtype
+        rows = slice(None) if where is None else np.flatnonzero(np.asarray(where).reshape(n))
         if n == 0 or (where is not None and rows.size == 0):
             return tuple(np.zeros(batch + s, dtype) for s in self._shapes())
         with self._lock:
             b = self._batch(n)
             b.state[rows] = self._default  # time, act, applied forces, mocap, ...: the model's defaults
             for name, value in (("qpos", qpos), ("qvel", qvel), ("qacc_warmstart", warm), ("ctrl", ctrl)):
-                b.bind(name)[rows] = np.reshape(value, (n, -1))[rows]
+                b.bind(name)[rows] = value.reshape(n, -1)[rows]
             ids = None if where is None else rows
             if nstep == 0:
                 q = b.bind("qpos")[rows]  # a copy where rows are ids
