@@ -13,6 +13,10 @@ groups of ``Env.cpu_batch_chunk`` envs where the task has one; ``--cpu-batch-chu
 gives a row for each setting); ``--raw`` also times the bare task step (``vmap`` of it, no wrappers,
 no groups) to show what the wrappers cost. ``--backend mjx mujoco`` gives a row for each physics
 backend of the MuJoCo tasks (`simile_jax.envs.BACKENDS`; the mujoco backend has no groups).
+``--c-library`` adds, for each MuJoCo task, the C library's own floor at the same batch: open-loop
+``mujoco.rollout.rollout`` of the mujoco backend's model (float64, random controls held over each
+env step's ``n_frames`` physics steps, from the reset states, no resets) on as many threads as the
+backend uses; ``steps_per_s`` counts env steps (``B * steps``), as the other rows do.
 
 Examples:
     python benchmarks/env_throughput.py                               # all tasks, default sizes
@@ -121,6 +125,46 @@ def bench_one(env, state, batch, n_steps, repeats, raw):
     }, carry[0]
 
 
+def bench_c_library(name, batch, n_steps, repeats):
+    """Times ``mujoco.rollout.rollout`` of task ``name``'s model: ``batch`` rollouts of ``n_steps`` env steps
+    (``n_frames`` physics steps each), open loop, random controls in [-1, 1] (MuJoCo's C library alone)."""
+    import mujoco
+    import numpy as np
+    from mujoco import rollout as mj_rollout
+
+    physics = envs.make(name, backend="mujoco").task.physics
+    model, n_frames, threads = physics.model, physics.n_frames, physics.threads
+    spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    state0 = np.empty(mujoco.mj_stateSize(model, spec))
+    mujoco.mj_getState(model, data, state0, spec)
+    rng = np.random.default_rng(0)
+    initial = np.tile(state0, (batch, 1))
+    qpos = slice(1, 1 + model.nq)  # FULLPHYSICS: time, qpos, qvel, ...
+    initial[:, qpos] += rng.uniform(-0.1, 0.1, (batch, model.nq))  # Brax's reset noise scale
+    control = np.repeat(rng.uniform(-1, 1, (batch, n_steps, model.nu)), n_frames, axis=1)
+    datas = [mujoco.MjData(model) for _ in range(threads)]
+    out_state = np.empty((batch, n_steps * n_frames, initial.shape[1]))
+
+    def run():
+        mj_rollout.rollout(model, datas, initial, control, initial_warmstart=np.zeros((batch, model.nv)),
+                           state=out_state, persistent_pool=True)
+
+    t0 = time.perf_counter()
+    run()
+    first_s = time.perf_counter() - t0
+    cpu0 = time.process_time()
+    med, times = median_seconds(run, repeats)
+    cpu_s = (time.process_time() - cpu0) / repeats
+    return {
+        "threads": threads, "n_frames": n_frames, "first_run_s": round(first_s, 4), "run_s": round(med, 6),
+        "run_s_all": [round(t, 6) for t in times], "step_ms": round(1e3 * med / n_steps, 4),
+        "steps_per_s": round(batch * n_steps / med, 1), "cpu_s": round(cpu_s, 6),
+        "steps_per_cpu_s": round(batch * n_steps / cpu_s, 1), "finite": bool(np.isfinite(out_state).all()),
+    }
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--tasks", nargs="+", default=list(envs.NAMES), choices=envs.NAMES)
@@ -135,6 +179,8 @@ def main(argv=None):
                              "several give a row each")
     parser.add_argument("--backend", nargs="+", default=["mjx"], choices=envs.BACKENDS,
                         help="physics backends of the MuJoCo tasks; several give a row each (classic tasks: one row)")
+    parser.add_argument("--c-library", action="store_true",
+                        help="also time mujoco.rollout of each MuJoCo task's model (the C library's own floor)")
     parser.add_argument("--out", default=None, help="default benchmarks/results/env_throughput_<device>.json")
     parser.add_argument("--append", action="store_true", help="keep the results already in --out")
     args = parser.parse_args(argv)
@@ -154,6 +200,8 @@ def main(argv=None):
                 plan.append((name, kind, batches, n_steps, "wrapped", chunk, backend))
             if args.raw:
                 plan.append((name, kind, batches, n_steps, "raw", None, backend))
+        if args.c_library and kind == "mjx":
+            plan.append((name, kind, batches, n_steps, "c_library", None, "mujoco"))
     total = sum(len(p[2]) for p in plan)
 
     results, done, t_start = [], 0, time.perf_counter()
@@ -165,6 +213,18 @@ def main(argv=None):
         commands = previous.get("earlier_commands", []) + [previous["command"]]
     config = {"steps": args.steps, "mjx_steps": args.mjx_steps, "repeats": args.repeats, "dtype": "float32"}
     for name, kind, batches, n_steps, variant, chunk, backend in plan:
+        if variant == "c_library":
+            for batch in batches:
+                done += 1
+                print(f"[{done}/{total}] {name:12s} {backend:6s} {variant:7s} B={batch:<6d} T={n_steps} ...", end="",
+                      flush=True)
+                row = {"task": name, "kind": kind, "backend": backend, "variant": variant, "batch_size": batch,
+                       "steps": n_steps, "repeats": args.repeats, **bench_c_library(name, batch, n_steps, args.repeats)}
+                print(f" {row['step_ms']:.3f} ms/step, {row['steps_per_s']:,.0f} env steps/s", flush=True)
+                results.append(row)
+                write_results(out, results, config=config, elapsed_s=round(time.perf_counter() - t_start, 1),
+                              **({"earlier_commands": commands} if commands else {}))
+            continue
         env = envs.make(name, cpu_batch_chunk=chunk, backend=backend)
         raw = variant == "raw"
         # one reset at the largest batch; smaller batches take a slice of it
