@@ -224,3 +224,28 @@ def test_concurrent_starts_their_runs_at_once(tmp_path, monkeypatch):
     assert [r["seed"] for r in saved["results"]["theirs"]] == [4, 5, 6]
     assert saved["settings"]["concurrent"] is True and set(saved["settings"]["load_average"]) == {
         "start", "end", "cpu_count", "loaded"}
+
+
+def test_time_to_expert_reads_both_sides_lines_and_the_compile_log():
+    """benchmarks/time_to_expert.py's patterns against the lines our runner and imitation_gail.py print,
+    and its summary of JAX's compile log (no process is started)."""
+    from benchmarks import time_to_expert
+    from simile_jax import runner
+
+    progress = {"iterations": 50, "eval/return_mean": 190.31, "eval/return_std_over_seeds": 0.0,
+                "eval/return_std_over_episodes": 13.99, "env_steps_per_second": 38622.0, "chunk_seconds": 0.1,
+                "seconds_left": 16.0}
+    ours = time_to_expert.OUR_EVAL.search(runner._progress_line(progress, 5, 1, 16, 2.0))
+    assert ours and (int(ours.group(1)), float(ours.group(2))) == (5, 190.31)
+    theirs = time_to_expert.THEIR_EVAL.search(f"  ppo seed 0: {20480:8d} steps  {14.4:7.1f} s  return {200.0:7.2f} +- "
+                                              f"{0.0:6.2f}")
+    assert theirs and (int(theirs.group(1)), float(theirs.group(2))) == (20480, 200.0)
+    log = [(2.1, "WARNING:jax._src.dispatch:Finished tracing + transforming run for pjit in 0.5 sec"),
+           (2.2, "WARNING:jax._src.dispatch:Finished XLA compilation of jit(init) in 2.5 sec"),
+           (2.3, "WARNING:jax._src.compiler:Persistent compilation cache hit for 'jit_run' with key 'k'"),
+           (3.0, "WARNING:jax._src.dispatch:Finished XLA compilation of jit(run) in 0.25 sec"),
+           (3.1, "WARNING:jax._src.dispatch:Finished XLA compilation of jit(run) in 0.25 sec")]
+    summary = time_to_expert.compile_summary(log)
+    assert summary["programs_compiled"] == 2 and summary["xla_compile_seconds"] == 3.0
+    assert summary["slowest"][0] == {"name": "jit(init)", "seconds": 2.5} and summary["tracing_seconds"] == 0.5
+    assert summary["persistent_cache_hits"] == 1 and summary["seconds_before_first_compile"] == 2.2
