@@ -125,14 +125,14 @@ def bench_one(env, state, batch, n_steps, repeats, raw):
     }, carry[0]
 
 
-def bench_c_library(name, batch, n_steps, repeats):
-    """Times ``mujoco.rollout.rollout`` of task ``name``'s model: ``batch`` rollouts of ``n_steps`` env steps
-    (``n_frames`` physics steps each), open loop, random controls in [-1, 1] (MuJoCo's C library alone)."""
+def bench_c_library(physics, batch, n_steps, repeats):
+    """Times ``mujoco.rollout.rollout`` of the mujoco backend's model (``physics``: its `CPhysics`): ``batch``
+    rollouts of ``n_steps`` env steps (``n_frames`` physics steps each), open loop, random controls in
+    [-1, 1], on the backend's threads (MuJoCo's C library alone)."""
     import mujoco
     import numpy as np
     from mujoco import rollout as mj_rollout
 
-    physics = envs.make(name, backend="mujoco").task.physics
     model, n_frames, threads = physics.model, physics.n_frames, physics.threads
     spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
     data = mujoco.MjData(model)
@@ -213,47 +213,40 @@ def main(argv=None):
         commands = previous.get("earlier_commands", []) + [previous["command"]]
     config = {"steps": args.steps, "mjx_steps": args.mjx_steps, "repeats": args.repeats, "dtype": "float32"}
     for name, kind, batches, n_steps, variant, chunk, backend in plan:
-        if variant == "c_library":
-            for batch in batches:
-                done += 1
-                print(f"[{done}/{total}] {name:12s} {backend:6s} {variant:7s} B={batch:<6d} T={n_steps} ...", end="",
-                      flush=True)
-                row = {"task": name, "kind": kind, "backend": backend, "variant": variant, "batch_size": batch,
-                       "steps": n_steps, "repeats": args.repeats, **bench_c_library(name, batch, n_steps, args.repeats)}
-                print(f" {row['step_ms']:.3f} ms/step, {row['steps_per_s']:,.0f} env steps/s", flush=True)
-                results.append(row)
-                write_results(out, results, config=config, elapsed_s=round(time.perf_counter() - t_start, 1),
-                              **({"earlier_commands": commands} if commands else {}))
-            continue
         env = envs.make(name, cpu_batch_chunk=chunk, backend=backend)
-        raw = variant == "raw"
-        # one reset at the largest batch; smaller batches take a slice of it
-        t0 = time.perf_counter()
-        reset = jax.jit(jax.vmap(env.task.reset if raw else env.reset)).lower(
-            jax.random.split(jax.random.PRNGKey(0), batches[-1])).compile()
-        reset_compile_s = time.perf_counter() - t0
-        full = reset(jax.random.split(jax.random.PRNGKey(0), batches[-1]))
-        if raw:
-            full = full[0]  # (core, obs) -> core
-        full = jax.block_until_ready(full)
+        raw, c_library = variant == "raw", variant == "c_library"
+        if not c_library:  # one reset at the largest batch; smaller batches take a slice of it
+            t0 = time.perf_counter()
+            reset = jax.jit(jax.vmap(env.task.reset if raw else env.reset)).lower(
+                jax.random.split(jax.random.PRNGKey(0), batches[-1])).compile()
+            reset_compile_s = time.perf_counter() - t0
+            full = reset(jax.random.split(jax.random.PRNGKey(0), batches[-1]))
+            if raw:
+                full = full[0]  # (core, obs) -> core
+            full = jax.block_until_ready(full)
         for batch in batches:
             done += 1
-            groups = f" chunk={env.cpu_batch_chunk}" if not raw and env.cpu_batch_chunk else ""
+            groups = f" chunk={env.cpu_batch_chunk}" if variant == "wrapped" and env.cpu_batch_chunk else ""
             head = f"[{done}/{total}] {name:12s} {backend or '':6s} {variant:7s} B={batch:<6d} T={n_steps}{groups}"
             print(f"{head} ...", end="", flush=True)
             row = {"task": name, "kind": kind, "backend": backend, "variant": variant, "batch_size": batch,
-                   "steps": n_steps, "repeats": args.repeats, "cpu_batch_chunk": None if raw else env.cpu_batch_chunk,
-                   "reset_compile_s": round(reset_compile_s, 3), "reset_batch": batches[-1]}
+                   "steps": n_steps, "repeats": args.repeats}
+            if not c_library:
+                row.update(cpu_batch_chunk=None if raw else env.cpu_batch_chunk,
+                           reset_compile_s=round(reset_compile_s, 3), reset_batch=batches[-1])
             try:
-                if batch == batches[-1]:
-                    state, full = full, None
+                if c_library:
+                    r = bench_c_library(env.task.physics, batch, n_steps, args.repeats)
                 else:
-                    state = jax.tree.map(lambda x, b=batch: x[:b], full)
-                r, state = bench_one(env, state, batch, n_steps, args.repeats, raw)
-                del state
+                    if batch == batches[-1]:
+                        state, full = full, None
+                    else:
+                        state = jax.tree.map(lambda x, b=batch: x[:b], full)
+                    r, state = bench_one(env, state, batch, n_steps, args.repeats, raw)
+                    del state
                 row.update(r)
-                print(f" compile {r['compile_s']:.1f}s, {r['step_ms']:.3f} ms/step, "
-                      f"{r['steps_per_s']:,.0f} env steps/s", flush=True)
+                compile_s = f" compile {r['compile_s']:.1f}s," if "compile_s" in r else ""
+                print(f"{compile_s} {r['step_ms']:.3f} ms/step, {r['steps_per_s']:,.0f} env steps/s", flush=True)
             except Exception as e:  # e.g. out of device memory at large batches: record, go on
                 row["error"] = f"{type(e).__name__}: {str(e).splitlines()[0][:300]}"
                 print(f" FAILED: {row['error']}", flush=True)
@@ -261,7 +254,7 @@ def main(argv=None):
             results.append(row)
             write_results(out, results, config=config, elapsed_s=round(time.perf_counter() - t_start, 1),
                           **({"earlier_commands": commands} if commands else {}))
-        del full
+        full = None
     print(f"done in {time.perf_counter() - t_start:.0f}s -> {out}", flush=True)
 
 
