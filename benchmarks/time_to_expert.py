@@ -119,7 +119,7 @@ def run_ours(method: str, demos: str, cache: str, threshold: float, args) -> dic
     return r
 
 
-def run_theirs(python: str, demos: str, threshold: float, meta: dict, args) -> dict:
+def run_theirs(python: str, demos: str, threshold: float, args) -> dict:
     from simile_jax import methods
 
     with tempfile.TemporaryDirectory() as tmp:
@@ -176,7 +176,7 @@ def main(argv=None):
         from benchmarks.vs_imitation import ensure_venv
 
         record({"side": "theirs", "algorithm": "imitation GAIL + PPO", **run_theirs(ensure_venv(), demos, threshold,
-                                                                                      meta, args)})
+                                                                                      args)})
     ours = [r for r in results["runs"] if r["side"] == "ours"]
     theirs = [r for r in results["runs"] if r["side"] == "theirs" and r["seconds_to_threshold"]]
     if ours and theirs:
