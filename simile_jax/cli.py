@@ -22,7 +22,8 @@ its output folder from the latest intact checkpoint, bitwise as if it had not st
 `--checkpoint-without-envs` (also `reproduce`'s) the checkpoints leave out the env states, so that
 MJX runs' checkpoints stay small enough to move between machines; a resume then starts fresh episodes.
 `expert --max-seconds S` stops after the evaluation block that passes S seconds of training and saves
-the expert as it is then; `--resume` continues it toward `--iterations`.
+the expert as it is then; `--resume` continues it toward `--iterations`, and `--resume --no-training`
+saves the latest checkpoint's expert as it is (for a run killed before it saved).
 
 `train` and `expert` shard the env batch over `--devices N` devices (default: every visible one;
 `docs/devices.md`); the number of envs must be a multiple of N.
@@ -283,6 +284,9 @@ def _build_parser() -> argparse.ArgumentParser:
     p.add_argument("--eval-every", type=_positive_int, default=None,
                    help="iterations between evaluations while training (default: min(10, iterations))")
     p.add_argument("--max-kl", type=_positive_float, default=0.01, help="TRPO KL bound per iteration")
+    p.add_argument("--no-training", action="store_true",
+                   help="with --resume: save the expert of the latest checkpoint (policy.json, evaluation.json) "
+                        "without training further, e.g. for a run killed before it saved")
     _checkpoint_options(p)
     _devices_option(p)
 
@@ -483,6 +487,8 @@ def cmd_expert(args) -> None:
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise UsageError(f"--out {out} is a file, not a folder; choose another --out")
+    if args.no_training and not args.resume:
+        raise UsageError("--no-training saves the expert of a checkpoint: pass --resume too")
     if args.resume and (out / "evaluation.json").exists():
         done = json.loads((out / "evaluation.json").read_text())
         if done.get("iterations") == done.get("iterations_planned"):
@@ -507,7 +513,8 @@ def cmd_expert(args) -> None:
                                      eval_episodes=args.eval_episodes, log=session.log, checkpoint_dir=directory,
                                      checkpoint_every=args.checkpoint_every or 1, resume=args.resume, devices=mesh,
                                      max_seconds=args.max_seconds, checkpoint_envs=args.checkpoint_envs,
-                                     progress_fn=session.progress, should_stop=session.should_stop)
+                                     progress_fn=session.progress, should_stop=session.should_stop,
+                                     restore_only=args.no_training)
     if not evaluation.get("finished", True):
         raise Interrupted(f"stopped at iteration {evaluation['iterations_done']}/{evaluation['iterations_planned']}")
     print(json.dumps({k: evaluation[k] for k in ("task", "episodes", "return_mean", "return_std")}))

@@ -76,7 +76,7 @@ def _check_finite(metrics: dict, first_iteration: int, checkpoint_dir, last_save
 def run_training(config: train.TrainConfig, env, demos, seeds: int, seed: int = 0, log=print,
                  chunk_evals: int = 1, checkpoint_dir=None, checkpoint_every: int = 1, max_to_keep: int = 2,
                  resume: bool = False, devices=None, max_seconds: float | None = None, checkpoint_envs: bool = True,
-                 held_out_demos=None, progress_fn=None, should_stop=None, log_dir=None):
+                 held_out_demos=None, progress_fn=None, should_stop=None, log_dir=None, restore_only: bool = False):
     """Trains `seeds` seeds vmapped in one program; returns `(state, metrics)`, leading axis [S]: the
     metrics as numpy, the state as jax arrays on the devices (laid out as described below).
 
@@ -118,6 +118,9 @@ def run_training(config: train.TrainConfig, env, demos, seeds: int, seed: int = 
     `should_stop()`, if given, is asked after every chunk: True stops the run there, checkpointed, as
     `max_seconds` does (the CLI's first Ctrl-C).
 
+    `restore_only=True` (with `resume=True`): returns the latest checkpoint's state and metrics without
+    training further or adding a call, for saving the result of a run that was killed before it did.
+
     `log_dir`: a folder where `MetricsLog` keeps `metrics.csv`, `eval_curve.csv` and `tensorboard/`
     up to date after every chunk: a killed run keeps them up to its last chunk, and a resumed run
     writes them again from its checkpoint's metrics and goes on appending (no iteration twice).
@@ -132,6 +135,8 @@ def run_training(config: train.TrainConfig, env, demos, seeds: int, seed: int = 
     chunk_iterations = config.eval_every * chunk_evals
     if max_seconds is not None and not max_seconds > 0:
         raise ValueError(f"max_seconds must be > 0, got {max_seconds}")
+    if restore_only and not resume:
+        raise ValueError("restore_only=True needs resume=True (a checkpoint to restore)")
     for name, value in (("seeds", seeds), ("chunk_evals", chunk_evals), ("checkpoint_every", checkpoint_every)):
         if not checks.is_count(value):
             raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
@@ -195,6 +200,11 @@ def run_training(config: train.TrainConfig, env, demos, seeds: int, seed: int = 
                 log(f"  moved damaged checkpoints aside: {', '.join(p.name for p in moved)}")
             chunks, last_saved = [restored], done
             calls = checkpoint.read_calls(checkpoint_dir)
+        if restore_only:
+            log(f"  restored iteration {done}/{config.num_iterations} ({checkpoint_dir / str(done)}), not training")
+            metrics = outputs.join_chunks(chunks)
+            metrics["chunk_seconds"], metrics["calls"] = np.zeros(0), calls
+            return state, metrics
         calls.append({"from_iteration": done, "to_iteration": done, "seconds": time.time() - call_start,
                       "device": outputs.device_name()})
         if ckpt is not None:
@@ -403,13 +413,14 @@ def train_bc(task: str, env, demos, seeds: int, out: Path | None, simile: bool =
 def train_expert(task: str, config: train.TrainConfig, train_env, eval_env, out: Path, seed: int = 0,
                  eval_episodes: int = 100, log=print, checkpoint_dir=None, checkpoint_every: int = 1,
                  resume: bool = False, devices=None, max_seconds: float | None = None, checkpoint_envs: bool = True,
-                 progress_fn=None, should_stop=None) -> dict:
+                 progress_fn=None, should_stop=None, restore_only: bool = False) -> dict:
     """An expert of `task`: TRPO on the true reward (`config` from `configs.expert_config`) in `train_env`, one
     seed; then its true return over `eval_episodes` episodes of `eval_env` (the task with its own time limit),
     saved to `out` as policy.json (`policy_io`) and evaluation.json, whose dict it returns.
 
     `checkpoint_dir`, `checkpoint_every`, `resume`, `devices`, `max_seconds`, `checkpoint_envs`, `progress_fn`,
-    `should_stop`: see `run_training`. An expert that `max_seconds` stopped is evaluated and saved as it is
+    `should_stop`, `restore_only`: see `run_training` (`restore_only` saves the latest checkpoint's expert
+    without training further). An expert that `max_seconds` stopped is evaluated and saved as it is
     then (its `iterations` below `iterations_planned`); one that `should_stop` stopped first is not, and the
     return is `{"finished": False, "iterations_done", "iterations_planned"}`."""
     iterations, eval_every = config.num_iterations, config.eval_every
@@ -419,7 +430,7 @@ def train_expert(task: str, config: train.TrainConfig, train_env, eval_env, out:
     state, metrics = run_training(config, train_env, None, seeds=1, seed=seed, checkpoint_dir=checkpoint_dir,
                                   checkpoint_every=checkpoint_every, resume=resume, devices=devices,
                                   max_seconds=max_seconds, checkpoint_envs=checkpoint_envs, log=log,
-                                  progress_fn=progress_fn, should_stop=should_stop)
+                                  progress_fn=progress_fn, should_stop=should_stop, restore_only=restore_only)
     if should_stop is not None and should_stop():
         done = int(np.asarray(metrics["eval"]["eval/iteration"])[0, -1])
         if done < iterations:

@@ -110,6 +110,19 @@ def test_cli_expert_stops_at_max_seconds_and_resumes_to_the_same_expert(tmp_path
     assert (stopped["iterations"], stopped["iterations_planned"], stopped["rollout_length"]) == (2, 6, 5)
     assert stopped["eval_curve"]["iterations"] == [2]
     assert policy_io.read_policy_meta(tmp_path / "a")["iterations"] == 2
+    # a run killed before it saved its expert: `--resume --no-training` saves the checkpoint's, training nothing
+    _, params_stopped, _, _ = policy_io.load_policy(tmp_path / "a")
+    for name in ("evaluation.json", "policy.json"):
+        (tmp_path / "a" / name).unlink()
+    saved = expert(tmp_path / "a", "--resume", "--no-training")
+    assert "restored iteration 2/6" in capsys.readouterr().out
+    assert (saved["iterations"], saved["eval_curve"]) == (2, stopped["eval_curve"])
+    assert saved["calls"] == stopped["calls"] and saved["return_mean"] == stopped["return_mean"]
+    _, params_saved, _, _ = policy_io.load_policy(tmp_path / "a")
+    for x, y in zip(jax.tree.leaves(params_stopped), jax.tree.leaves(params_saved), strict=True):
+        np.testing.assert_array_equal(x, y)
+    assert cli.main([*TINY_EXPERT, "--out", str(tmp_path / "c"), "--no-training"]) == 2
+    assert "--no-training" in capsys.readouterr().err and not (tmp_path / "c").exists()
     resumed = expert(tmp_path / "a", "--resume")
     assert resumed["iterations"] == 6 and resumed["eval_curve"]["iterations"] == [2, 4, 6]
     whole = expert(tmp_path / "b")
