@@ -2,12 +2,14 @@
 
     python experiments/pilot_table.py experiments/results/pilot_cpu --task halfcheetah [--plot curves.png]
 
-Per run: iterations done, the final evaluation (mean +- std over its episodes, and normalised by the
-demonstrations' expert score and the random policy's), the mean of the last three evaluations (a
+Per run: its seeds, the iterations done, the final evaluation (mean over seeds, +- std over the
+episodes of one seed or over the seeds' means of several, and normalised by the demonstrations' expert
+score and the random policy's), the mean of the last three evaluations (a
 steadier figure than the last alone), the best evaluation, the first evaluated iteration at 90% of the expert,
 the policy's entropy at the end and, for AdaBoost runs, how many of the window's positions carry the
 policy's reward, `(sum w)^2 / sum w^2` of the per-step weights of the last checkpoint (W: all equal, as with
-`fusion_reward="uniform"`).
+`fusion_reward="uniform"`); entropy and positions are means over seeds. Normalised figures are of the
+mean over seeds.
 Unfinished runs (no evaluation.json) are listed from their eval_curve.csv, marked as such.
 """
 
@@ -22,22 +24,34 @@ from pathlib import Path
 import numpy as np
 
 
-def _curve(run: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """`iteration [E]`, `return_mean [E]`, `return_std [E]` of seed 0 from eval_curve.csv."""
-    rows = [r for r in csv.DictReader((run / "eval_curve.csv").read_text().splitlines()) if r["seed"] == "0"]
-    its = np.array([int(r["iteration"]) for r in rows])
-    order = np.argsort(its)
-    mean = np.array([float(r["return_mean"]) for r in rows])[order]
-    std = np.array([float(r["return_std"]) for r in rows])[order]
-    return its[order], mean, std
+def _curve(run: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+    """`iteration [E]`, `return_mean [E]`, `return_std [E]` and the number of seeds, from eval_curve.csv.
+
+    The mean is over seeds; the spread is over the one seed's evaluation episodes, or over the seeds'
+    means when there are several (the rows of the iterations every seed has reached)."""
+    rows = list(csv.DictReader((run / "eval_curve.csv").read_text().splitlines()))
+    seeds = sorted({int(r["seed"]) for r in rows})
+    per_seed = {s: {int(r["iteration"]): (float(r["return_mean"]), float(r["return_std"]))
+                    for r in rows if int(r["seed"]) == s} for s in seeds}
+    its = np.array(sorted(set.intersection(*(set(c) for c in per_seed.values()))))
+    means = np.array([[per_seed[s][i][0] for i in its] for s in seeds])  # [S, E]
+    if len(seeds) == 1:
+        std = np.array([per_seed[seeds[0]][i][1] for i in its])
+    else:
+        std = means.std(axis=0)
+    return its, means.mean(axis=0), std, len(seeds)
 
 
 def _last_metric(run: Path, name: str) -> float | None:
+    """`name` at the last logged iteration of metrics.csv, the mean over seeds; None without it."""
     path = run / "metrics.csv"
     if not path.exists():
         return None
-    rows = [r for r in csv.DictReader(path.read_text().splitlines()) if r["seed"] == "0"]
-    return float(rows[-1][name]) if rows and name in rows[-1] else None
+    rows = list(csv.DictReader(path.read_text().splitlines()))
+    if not rows or name not in rows[-1]:
+        return None
+    last = max(int(r["iteration"]) for r in rows)
+    return float(np.mean([float(r[name]) for r in rows if int(r["iteration"]) == last]))
 
 
 def _effective_positions(run: Path) -> float | None:
@@ -49,17 +63,17 @@ def _effective_positions(run: Path) -> float | None:
     sys.path.insert(0, str(Path(__file__).parent))
     from run_alphas import run_alphas  # restores the checkpoint: jax and orbax, so only when needed
 
-    weights = np.asarray(run_alphas(run)["step_weights"], np.float64)[0]
+    weights = np.asarray(run_alphas(run)["step_weights"], np.float64)  # [S, W]
     if config.get("fusion_reward") == "uniform":  # the alphas fuse only the classifier's loss
-        return float(len(weights))
-    return float(weights.sum() ** 2 / (weights**2).sum())
+        return float(weights.shape[1])
+    return float(np.mean(weights.sum(axis=1) ** 2 / (weights**2).sum(axis=1)))  # mean over seeds
 
 
 def row(run: Path, expert: float, random: float) -> dict:
-    its, mean, std = _curve(run)
+    its, mean, std, seeds = _curve(run)
     norm = (mean - random) / (expert - random)
     reached = its[norm >= 0.9]
-    return {"run": run.name, "done": (run / "evaluation.json").exists(), "iterations": int(its[-1]),
+    return {"run": run.name, "seeds": seeds, "done": (run / "evaluation.json").exists(), "iterations": int(its[-1]),
             "final": (float(mean[-1]), float(std[-1])), "final_normalized": float(norm[-1]),
             "last3_normalized": float(norm[-3:].mean()), "best_normalized": float(norm.max()),
             "iterations_to_90": int(reached[0]) if len(reached) else -1,
@@ -74,13 +88,13 @@ def anchors(demos: Path) -> tuple[float, float]:
 
 
 def table(rows: list[dict]) -> str:
-    lines = ["| run | iterations | final return | normalised: final | last 3 | best | it. to 90% | entropy | "
-             "positions with reward |", "|---|---|---|---|---|---|---|---|---|"]
+    lines = ["| run | seeds | iterations | final return | normalised: final | last 3 | best | it. to 90% | entropy | "
+             "positions with reward |", "|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         eff = "-" if r["effective_positions"] is None else f"{r['effective_positions']:.1f}"
         ent = "-" if r["entropy"] is None else f"{r['entropy']:.2f}"
         its = f"{r['iterations']}" + ("" if r["done"] else " (running)")
-        lines.append(f"| {r['run']} | {its} | {r['final'][0]:.0f} +- {r['final'][1]:.0f} | "
+        lines.append(f"| {r['run']} | {r['seeds']} | {its} | {r['final'][0]:.0f} +- {r['final'][1]:.0f} | "
                      f"{r['final_normalized']:.3f} | {r['last3_normalized']:.3f} | {r['best_normalized']:.3f} | "
                      f"{r['iterations_to_90']} | {ent} | {eff} |")
     return "\n".join(lines)
@@ -94,12 +108,12 @@ def plot(runs: list[Path], expert: float, random: float, path: Path) -> None:
 
     fig, ax = plt.subplots(figsize=(7, 4.5))
     for run in runs:
-        its, mean, _ = _curve(run)
+        its, mean, _, _ = _curve(run)
         ax.plot(its, (mean - random) / (expert - random), marker="o", ms=3, label=run.name)
     ax.axhline(1.0, color="k", lw=0.8, ls="--", label="expert")
     ax.axhline(0.0, color="grey", lw=0.8, ls=":", label="random")
     ax.set_xlabel("iteration")
-    ax.set_ylabel("normalised return (eval, 16 episodes)")
+    ax.set_ylabel("normalised return (eval, 16 episodes; mean over seeds)")
     ax.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=120)

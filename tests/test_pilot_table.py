@@ -17,13 +17,15 @@ def _demos(path: Path, expert: float, random: float) -> Path:
     return path
 
 
-def _run(root: Path, name: str, curve: list[tuple[int, float, float]], entropy: float, done: bool) -> Path:
+def _run(root: Path, name: str, curve: list[tuple[int, float, float]], entropy: float, done: bool,
+         seed1: list[tuple[int, float, float]] = ()) -> Path:
     run = root / name
     run.mkdir()
     lines = ["seed,iteration,return_mean,return_std"] + [f"0,{i},{m},{s}" for i, m, s in curve]
-    lines += [f"1,{i},0,0" for i, _, _ in curve]  # seed 1 is not read
+    lines += [f"1,{i},{m},{s}" for i, m, s in seed1]
     (run / "eval_curve.csv").write_text("\n".join(lines) + "\n")
-    (run / "metrics.csv").write_text(f"seed,iteration,entropy\n0,1,9.0\n0,2,{entropy}\n1,2,0.0\n")
+    (run / "metrics.csv").write_text(f"seed,iteration,entropy\n0,1,9.0\n0,2,{entropy}\n" +
+                                     (f"1,2,{entropy + 2}\n" if seed1 else ""))
     if done:
         (run / "evaluation.json").write_text("{}")
     return run
@@ -34,11 +36,22 @@ def test_row_by_hand(tmp_path):
     run = _run(tmp_path, "hopper_gail", [(20, 50.0, 5.0), (10, 10.0, 1.0), (30, 95.0, 3.0), (40, 80.0, 4.0)],
                entropy=4.5, done=False)
     r = pilot_table.row(run, expert=100.0, random=0.0)
-    assert r["iterations"] == 40 and not r["done"]
+    assert r["seeds"] == 1 and r["iterations"] == 40 and not r["done"]
     assert r["final"] == (80.0, 4.0) and r["final_normalized"] == 0.8
     assert np.isclose(r["last3_normalized"], (0.5 + 0.95 + 0.8) / 3)
     assert r["best_normalized"] == 0.95 and r["iterations_to_90"] == 30
     assert r["entropy"] == 4.5 and r["effective_positions"] is None  # no checkpoints: not AdaBoost
+
+
+def test_row_over_seeds_by_hand(tmp_path):
+    # two seeds: means over seeds, spread over the seeds' means, only iterations both have reached
+    run = _run(tmp_path, "hopper_gail", [(10, 10.0, 1.0), (20, 60.0, 9.0), (30, 70.0, 9.0)], entropy=4.0,
+               done=False, seed1=[(20, 40.0, 9.0), (10, 30.0, 1.0)])
+    r = pilot_table.row(run, expert=100.0, random=0.0)
+    assert r["seeds"] == 2 and r["iterations"] == 20
+    assert r["final"] == (50.0, 10.0) and r["final_normalized"] == 0.5
+    assert np.isclose(r["last3_normalized"], (0.2 + 0.5) / 2) and r["best_normalized"] == 0.5
+    assert r["iterations_to_90"] == -1 and r["entropy"] == 5.0
 
 
 def test_main_prints_the_tasks_runs(tmp_path, capsys):
@@ -50,5 +63,5 @@ def test_main_prints_the_tasks_runs(tmp_path, capsys):
     assert pilot_table.main([str(root), "--task", "hopper", "--demos", str(demos)]) == 0
     out = capsys.readouterr().out
     assert "expert 200.0, random -100.0" in out
-    assert "| hopper_gail | 20 | 80 +- 2 | 0.600 | 0.550 | 0.600 | -1 | 3.00 | - |" in out
+    assert "| hopper_gail | 1 | 20 | 80 +- 2 | 0.600 | 0.550 | 0.600 | -1 | 3.00 | - |" in out
     assert "walker2d" not in out
