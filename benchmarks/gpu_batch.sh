@@ -172,6 +172,10 @@ EX) # issue 37: MuJoCo experts by TRPO, several at once on one GPU (one process 
     # experiments/gpu_state/expert_TASK.tar (a previous call's, copied there) is resumed from: commit
     # the tars there after each call, since a session's checkout does not outlive it (two sessions'
     # partial experts were lost from the untracked .gpu_state/ of 2026-12-22).
+    # The timeout (SECONDS + 170) must hold start-up, compile and the final 50-episode evaluation:
+    # humanoid's compile takes 118 s, and its EX 400 was killed in that evaluation before it saved the
+    # expert (2026-12-24), so humanoid takes SECONDS <= 300. A run killed so keeps its checkpoint in the
+    # tar: `simile-jax expert ... --resume --no-training` saves the expert from it on any machine.
     shift; seconds=$1; shift; envs=${ENVS:-4096}; rollout=${ROLLOUT:-20}; n=$#
     mkdir -p /tmp/experts
     nvidia-smi --query-gpu=utilization.gpu,memory.used --format=csv,noheader -l 10 > "$OUT/gpu_util.csv" 2>&1 &
