@@ -120,6 +120,12 @@ L)  # issue 5: the discriminator learning rate of GAIL+SIMILE on hopper with the
         --param classifier_lr --values 1e-4 1e-3 --seeds 3 --num-envs 1024 --num-iterations 200 --eval-every 25 \
         --set classifier_steps="$steps" --out "$OUT/hopper_gail_simile_lr_steps$steps"
     ;;
+N)  # issue 39: the grid's batch: what a training iteration of 3 seeds vmapped costs at 1,024 and 4,096 envs
+    # x 50 steps on hopper (GAIL, GAIL+SIMILE, IRL+SIMILE; Fisher on a tenth, as [full]), evaluations
+    # not counted (the pilot's logs give those), one process (~4 min of compiles)
+    run 540 $TT --tasks hopper --methods gail gail+simile irl+simile --num-envs 1024 4096 --seeds 3 \
+        --fisher-fraction 0.1 --out "$OUT/train_hopper_3seeds.json"
+    ;;
 R)  # issue 5: one (task, method) of the MuJoCo grid ([full] of experiments/table1.toml, 3 seeds vmapped
     # in one program): bash gpu_batch.sh R TASK METHOD [SECONDS] (default hopper gail+simile 450).
     # Stops after the evaluation block that passes SECONDS, checkpointed under /tmp/grid without the

@@ -15,6 +15,9 @@ devices, as `simile-jax train` does; results to ..._devicesN.json); without it, 
 unsharded program. `--devices 1` against no option measures the sharded path's overhead on one
 device.
 
+`--seeds N` vmaps N seeds in one program, as `simile-jax train --seeds N` does; env steps/s then
+count every seed's (N * num_envs * rollout_length per iteration).
+
 `--backend mjx mujoco` gives a row for each physics backend of a MuJoCo task (`envs.BACKENDS`;
 the mujoco backend has no CPU groups); results to ..._<backends>.json unless it is mjx alone.
 """
@@ -54,17 +57,26 @@ def peak_memory_bytes():
 
 
 def bench(env, demos, method: str, num_envs: int, rollout_length: int, iterations: int, repeats: int,
-          hidden_size: int, devices: int | None = None, lstm_unroll: int = 1, **config_changes) -> dict:
-    """Times `iterations` training iterations of `method`, `repeats` times after a warm-up; any other
-    `TrainConfig` field may be set through `config_changes`."""
+          hidden_size: int, devices: int | None = None, lstm_unroll: int = 1, seeds: int = 1,
+          **config_changes) -> dict:
+    """Times `iterations` training iterations of `method`, `repeats` times after a warm-up, of one
+    seed or of `seeds` seeds vmapped in one program; any other `TrainConfig` field may be set
+    through `config_changes`."""
+    if seeds > 1 and devices is not None:
+        raise ValueError("--seeds > 1 runs the unsharded program: leave out --devices")
     switches = methods.method_switches(method)
     config = train.TrainConfig(num_envs=num_envs, rollout_length=rollout_length, num_iterations=iterations,
                                eval_every=iterations, hidden_size=hidden_size, lstm_unroll=lstm_unroll,
                                **switches, **config_changes)
     mesh = None if devices is None else train.make_mesh(devices)  # --devices: the sharded path
     trainer = train.make_trainer(config, env, mesh=mesh)
-    state = jax.jit(trainer.init)(jax.random.key(0))
-    run_iterations = jax.jit(lambda s, e: jax.lax.scan(lambda c, _: trainer.iteration(c, e), s, None, iterations))
+    if seeds == 1:
+        init, iteration = trainer.init, trainer.iteration
+        state = jax.jit(init)(jax.random.key(0))
+    else:  # as runner.run_training: init and iteration vmapped over the seeds, the demonstrations shared
+        iteration = jax.vmap(trainer.iteration, in_axes=(0, None))
+        state = jax.jit(jax.vmap(trainer.init))(jax.random.split(jax.random.key(0), seeds))
+    run_iterations = jax.jit(lambda s, e: jax.lax.scan(lambda c, _: iteration(c, e), s, None, iterations))
     if mesh is not None:
         shardings = train.state_shardings(state, mesh)
         state = jax.device_put(state, shardings)
@@ -84,12 +96,13 @@ def bench(env, demos, method: str, num_envs: int, rollout_length: int, iteration
     seconds, samples = median_seconds(once, repeats)
     cpu_per_iteration = (time.process_time() - cpu0) / (repeats * iterations)  # all threads
     per_iteration = seconds / iterations
-    return {"task": env.name, "method": method, "num_envs": num_envs, "rollout_length": rollout_length,
+    return {"task": env.name, "method": method, "num_envs": num_envs, "seeds": seeds,
+            "rollout_length": rollout_length,
             "hidden_size": hidden_size, "lstm_unroll": lstm_unroll, "fisher_fraction": config.fisher_fraction,
             "cg_iters": config.cg_iters,
             "compile_seconds": compile_s,
             "seconds_per_iteration": per_iteration,
-            "env_steps_per_second": num_envs * rollout_length / per_iteration,
+            "env_steps_per_second": seeds * num_envs * rollout_length / per_iteration,
             "cpu_seconds_per_iteration": cpu_per_iteration,
             "samples_seconds": samples, "iterations_per_sample": iterations,
             "peak_memory_bytes": peak_memory_bytes(), "devices": devices}
@@ -110,6 +123,7 @@ def main():
     parser.add_argument("--cg-iters", nargs="+", type=int, default=[train.TrainConfig.cg_iters],
                         help="TRPO's conjugate-gradient iterations, one row per value (the Fisher products' share)")
     parser.add_argument("--iterations", type=int, default=3, help="iterations per timed sample")
+    parser.add_argument("--seeds", type=int, default=1, help="seeds vmapped in one program (env steps/s count all)")
     parser.add_argument("--append", action="store_true", help="keep the results already in --out (one row per "
                         "process gives each row its own peak memory)")
     parser.add_argument("--repeats", type=int, default=3)
@@ -141,12 +155,13 @@ def main():
                 if unroll != args.lstm_unroll[0] and not uses_lstm(method):
                     continue  # the unroll changes nothing without an LSTM: one row is enough
                 r = bench(env, demos, method, num_envs, args.rollout_length, args.iterations, args.repeats,
-                          args.hidden_size, args.devices, unroll, fisher_fraction=fisher, cg_iters=cg_iters)
+                          args.hidden_size, args.devices, unroll, seeds=args.seeds, fisher_fraction=fisher,
+                          cg_iters=cg_iters)
                 r["cpu_batch_chunk"] = env.cpu_batch_chunk
                 r["backend"] = backend
                 r["command"] = command_line()  # rows of one file may come from several processes (--append)
                 results.append(r)
-                print(f"{task:12s} {backend or '':6s} {method:14s} B={num_envs:6d} T={args.rollout_length} "
+                print(f"{task:12s} {backend or '':6s} {method:14s} S={args.seeds} B={num_envs:6d} T={args.rollout_length} "
                       f"H={args.hidden_size} unroll={unroll} fisher={fisher:g} cg={cg_iters} "
                       f"chunk={env.cpu_batch_chunk}: "
                       f"{r['seconds_per_iteration'] * 1e3:9.1f} ms/iter  {r['env_steps_per_second']:12.0f} steps/s  "

@@ -59,3 +59,15 @@ def test_learned_state_bytes_is_what_a_checkpoint_without_envs_stores(tmp_path):
         state, _, _ = ck.read(1)
     stored = sum(x.nbytes for x in state.values())
     assert env_state_size.learned_state_bytes("cartpole", "gail+simile", 2, 4, rollout_length=8) == stored > 0
+
+
+def test_train_throughput_counts_every_vmapped_seed():
+    """`train_throughput --seeds 2`: one program of two seeds, whose env steps/s count both."""
+    from benchmarks import train_throughput
+    from simile_jax import envs
+
+    env = envs.make("cartpole")
+    row = train_throughput.bench(env, None, "rl", num_envs=4, rollout_length=5, iterations=1, repeats=1,
+                                 hidden_size=8, seeds=2)
+    assert row["seeds"] == 2
+    assert row["env_steps_per_second"] == 2 * 4 * 5 / row["seconds_per_iteration"]
