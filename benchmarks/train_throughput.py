@@ -161,8 +161,8 @@ def main():
                 r["backend"] = backend
                 r["command"] = command_line()  # rows of one file may come from several processes (--append)
                 results.append(r)
-                print(f"{task:12s} {backend or '':6s} {method:14s} S={args.seeds} B={num_envs:6d} T={args.rollout_length} "
-                      f"H={args.hidden_size} unroll={unroll} fisher={fisher:g} cg={cg_iters} "
+                print(f"{task:12s} {backend or '':6s} {method:14s} S={args.seeds} B={num_envs:6d} "
+                      f"T={args.rollout_length} H={args.hidden_size} unroll={unroll} fisher={fisher:g} cg={cg_iters} "
                       f"chunk={env.cpu_batch_chunk}: "
                       f"{r['seconds_per_iteration'] * 1e3:9.1f} ms/iter  {r['env_steps_per_second']:12.0f} steps/s  "
                       f"compile {r['compile_seconds']:5.1f} s  peak {r['peak_memory_bytes']}", flush=True)
