@@ -151,8 +151,12 @@ def make_bc(config: BCConfig, env, train_demos, test_demos):
         carry = (params, optimizer.init(params), params, jnp.inf)
         (_, _, best, best_nll), curve = jax.lax.scan(block, carry, jax.random.split(key_steps, num_blocks))
         returns = rollout.evaluate(env, policy, best, data.stats, key_eval, config.eval_episodes)
+        # the same episodes' starts, acting on the mean action: BC's fitted noise can cost much of its return
+        mean_action = rollout.evaluate(env, policy, best, data.stats, key_eval, config.eval_episodes,
+                                       deterministic=True)
         metrics = {"curve": curve, "best_test_nll": best_nll,
-                   "eval/return_mean": jnp.mean(returns), "eval/return_std": jnp.std(returns)}
+                   "eval/return_mean": jnp.mean(returns), "eval/return_std": jnp.std(returns),
+                   "eval/mean_action_return_mean": jnp.mean(mean_action)}
         return (best, data.stats), metrics
 
     train.data = default_data

@@ -393,13 +393,20 @@ def train_bc(task: str, env, demos, seeds: int, out: Path | None, simile: bool =
     expert_score = float(demos.metadata["expert_score_mean"])
     random_score = configs.random_score_of(env, demos)  # measured by rollouts when the metadata lacks it
     final = np.asarray(metrics["eval/return_mean"])
+    mean_action = np.asarray(metrics["eval/mean_action_return_mean"])
     spread = _spread(final.std(), seeds, np.asarray(metrics["eval/return_std"]).mean(), config.eval_episodes)
-    log(f"  bc{'+simile' if simile else ''}: eval return {final.mean():.2f} ({spread}) ({elapsed:.1f} s)")
+    log(f"  bc{'+simile' if simile else ''}: eval return {final.mean():.2f} ({spread}); with the mean action "
+        f"{mean_action.mean():.2f} ({elapsed:.1f} s)")
     summary = {"task": task, "method": "bc+simile" if simile else "bc", "seeds": seeds,
                "final_return": outputs.summary_stats(final),
                "final_return_episode_std": np.asarray(metrics["eval/return_std"]).reshape(-1).tolist(),
                "expert_score": expert_score, "random_score": random_score,
                "normalized_score": outputs.summary_stats(train.normalized_score(final, expert_score, random_score)),
+               # the policy's mean action over the same episodes' starts (the headline above samples, as
+               # every method's evaluation does)
+               "final_return_mean_action": outputs.summary_stats(mean_action),
+               "normalized_score_mean_action": outputs.summary_stats(
+                   train.normalized_score(mean_action, expert_score, random_score)),
                "config": configs.config_dict(config),
                "best_test_nll": outputs.summary_stats(metrics["best_test_nll"]), "wall_seconds": elapsed,
                "environment": outputs.environment_info()}

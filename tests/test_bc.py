@@ -86,6 +86,17 @@ def test_mlp_bc_reaches_expert_return(mlp):
     assert float(mlp.metrics["eval/return_std"]) >= 0
 
 
+def test_mean_action_return_is_the_returned_policy_acting_on_its_mean(env, mlp):
+    """`eval/mean_action_return_mean`: the best parameters over the same episodes' starts, deterministic."""
+    from simile_jax import rollout
+
+    key_eval = jax.random.split(jax.random.key(1), 3)[2]  # train's key_eval (Fitted's seed 1)
+    returns = jax.jit(lambda p, s: rollout.evaluate(env, mlp.policy, p, s, key_eval, mlp.config.eval_episodes,
+                                                    deterministic=True))(mlp.params, mlp.stats)
+    np.testing.assert_allclose(float(mlp.metrics["eval/mean_action_return_mean"]), float(returns.mean()),
+                               rtol=1e-6)
+
+
 def test_heldout_nll_decreases(mlp):
     curve = np.asarray(mlp.metrics["curve"]["test_nll"])
     assert curve.shape == (300 // 25,)

@@ -205,11 +205,13 @@ def test_overwrite_replaces_a_gail_run_with_bc_as_a_whole(interrupted, capsys, t
     capsys.readouterr()
     assert cli.main(bc) == 0
     assert sorted(p.name for p in out.iterdir()) == ["evaluation.json", "policies"]
-    assert json.loads((out / "evaluation.json").read_text())["method"] == "bc"
+    summary = json.loads((out / "evaluation.json").read_text())
+    assert summary["method"] == "bc" and len(summary["final_return_mean_action"]["values"]) == 1
     assert not (tmp_path / ".run.replaced").exists()
     # the console says what bc's spread is over, as training's lines do (one seed: the episodes' alone)
     line = next(x for x in capsys.readouterr().out.splitlines() if x.startswith("  bc: eval return"))
     assert line.endswith(" s)") and "(sd " in line and " over 2 episodes)" in line and "seeds" not in line, line
+    assert "; with the mean action " in line, line
 
 
 def test_overwrite_that_fails_to_start_puts_the_earlier_run_back(tmp_path):
