@@ -191,7 +191,7 @@ EX) # issue 37: MuJoCo experts by TRPO, several at once on one GPU (one process 
         if [ -f "$STATE/expert_$task.tar" ] && [ ! -d "$dir" ]; then tar -xf "$STATE/expert_$task.tar" -C /tmp/experts; fi
         if compgen -G "$dir/checkpoints/[0-9]*" > /dev/null; then resume=--resume
         else rm -rf "$dir"; fi  # a warm machine keeps /tmp: a folder without a checkpoint holds only logs
-        ( XLA_PYTHON_CLIENT_MEM_FRACTION=$(python3 -c "print(round(0.9/$n, 3))") timeout $((seconds + 170)) \
+        ( XLA_PYTHON_CLIENT_MEM_FRACTION=$(python3 -c "print(round(${GPU_SHARE:-0.9}/$n, 3))") timeout $((seconds + 170)) \
             python3 -m simile_jax.cli expert --env "$task" --out "$dir" --iterations 5000 --num-envs "$envs" \
             --rollout-length "$rollout" --eval-every 100 --checkpoint-every 1 --max-kl 0.02 --eval-episodes 50 \
             --checkpoint-without-envs --max-seconds "$seconds" $resume 2>&1 | grep --line-buffered -v "Failed to import" \
@@ -219,6 +219,9 @@ PI) # issue 38: the pilot of SIMILE's readings on MuJoCo at the protocol's batch
     # (8 files come back, gpu_util.csv the eighth). To go on in a later call, copy the tars into
     # experiments/gpu_state/ and commit them: a run is unpacked from there, resumed from its last
     # checkpoint, and not run again once its evaluation.json exists (its tar comes back as it was).
+    # Two PI calls side by side (e.g. a W = 5 variant beside today's reading) split the GPU's memory
+    # with GPU_SHARE (default 0.9, the share of one call, divided among its methods): GPU_SHARE=0.45 each,
+    # and OUT apart for the second, whose files are then copied into $OUT (NOTES, the queue).
     shift; seconds=$1; task=$2; shift 2; n=$#
     envs=${ENVS:-1024}; rollout=${ROLLOUT:-50}; iters=${ITERS:-200}; seeds=${SEEDS:-3}; every=${EVAL_EVERY:-20}
     fisher=${FISHER:-0.1}; margin=${MARGIN:-200}; demos=${DEMOS_DIR:-experiments/demos}/$task.npz
@@ -237,7 +240,7 @@ PI) # issue 38: the pilot of SIMILE's readings on MuJoCo at the protocol's batch
             echo "== $name: finished earlier, not run"; tar -cf "$OUT/pilot_$name.tar" -C /tmp/pilot "$name"; continue
         fi
         if ls "$dir/checkpoints" 2>/dev/null | grep -qE '^[0-9]+$'; then resume=--resume; fi
-        ( export PYTHONUNBUFFERED=1 XLA_PYTHON_CLIENT_MEM_FRACTION=$(python3 -c "print(round(0.9/$n, 3))")
+        ( export PYTHONUNBUFFERED=1 XLA_PYTHON_CLIENT_MEM_FRACTION=$(python3 -c "print(round(${GPU_SHARE:-0.9}/$n, 3))")
           timeout $((seconds - 20)) python3 -m simile_jax.cli train --env "$task" --method "$method" --seeds "$seeds" --demos "$demos" \
             --out "$dir" --iterations "$iters" --num-envs "$envs" --rollout-length "$rollout" --eval-every "$every" \
             --fisher-fraction "$fisher" --checkpoint-without-envs --max-seconds "$budget" $resume $extra 2>&1 \
