@@ -247,10 +247,12 @@ PI) # issue 38: the pilot of SIMILE's readings on MuJoCo at the protocol's batch
             | grep --line-buffered -v "Failed to import" | while IFS= read -r line; do echo "$(date +%T) $line"; done \
             > "/tmp/pilot_$name.log"
           mkdir -p "$dir"; cp "/tmp/pilot_$name.log" "$dir/train_$(date +%H%M%S).log"
-          # the latest checkpoint step alone (a resume reads only that one): half the size
+          # the latest checkpoint step alone (a resume reads only that one): half the size; no tensorboard/
+          # (a resume writes it again from the checkpoint's metrics): a fifth less. The working tree and
+          # .whl travel to the GPU together under 64 MiB, so these tars must stay small.
           older=$(ls "$dir/checkpoints" 2>/dev/null | grep -E '^[0-9]+$' | sort -n | head -n -1)
-          tar -cf "$OUT/pilot_$name.tar" -C /tmp/pilot $(for s in $older; do echo "--exclude=$name/checkpoints/$s"; done) \
-              "$name" ) &
+          tar -cf "$OUT/pilot_$name.tar" -C /tmp/pilot --exclude="$name/tensorboard" \
+              $(for s in $older; do echo "--exclude=$name/checkpoints/$s"; done) "$name" ) &
         pids+=($!)
     done
     [ ${#pids[@]} -gt 0 ] && wait "${pids[@]}"; kill $smi 2>/dev/null
