@@ -23,23 +23,20 @@ from pathlib import Path
 
 import numpy as np
 
+from simile_jax import report
+
 
 def _curve(run: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
     """`iteration [E]`, `return_mean [E]`, `return_std [E]` and the number of seeds, from eval_curve.csv.
 
     The mean is over seeds; the spread is over the one seed's evaluation episodes, or over the seeds'
     means when there are several (the rows of the iterations every seed has reached)."""
-    rows = list(csv.DictReader((run / "eval_curve.csv").read_text().splitlines()))
-    seeds = sorted({int(r["seed"]) for r in rows})
-    per_seed = {s: {int(r["iteration"]): (float(r["return_mean"]), float(r["return_std"]))
-                    for r in rows if int(r["seed"]) == s} for s in seeds}
-    its = np.array(sorted(set.intersection(*(set(c) for c in per_seed.values()))))
-    means = np.array([[per_seed[s][i][0] for i in its] for s in seeds])  # [S, E]
-    if len(seeds) == 1:
-        std = np.array([per_seed[seeds[0]][i][1] for i in its])
-    else:
-        std = means.std(axis=0)
-    return its, means.mean(axis=0), std, len(seeds)
+    curve = report.read_curve(run / "eval_curve.csv")
+    reached = ~np.isnan(curve["return_mean"]).any(axis=0)
+    its, means = curve["iteration"][reached], curve["return_mean"][:, reached]  # [E], [S, E]
+    seeds = means.shape[0]
+    std = curve["return_std"][0, reached] if seeds == 1 else means.std(axis=0)
+    return its, means.mean(axis=0), std, seeds
 
 
 def _last_metric(run: Path, name: str) -> float | None:

@@ -89,13 +89,14 @@ def load_results(root: Path) -> dict[tuple[str, str], dict]:
         summary = dict(run["summary"])
         curve = root / run["path"] / "eval_curve.csv"
         if curve.exists():
-            summary["curve"] = _read_curve(curve)
+            summary["curve"] = read_curve(curve)
         results[(run["task"], run["method"])] = summary
     return results
 
 
-def _read_curve(path: Path) -> dict[str, np.ndarray]:
-    """`iteration [E]`, `return_mean [S, E]`, `return_std [S, E]` from an eval_curve.csv."""
+def read_curve(path: Path) -> dict[str, np.ndarray]:
+    """`iteration [E]`, `return_mean [S, E]`, `return_std [S, E]` from an eval_curve.csv (NaN where a seed
+    has no evaluation at that iteration)."""
     rows = list(csv.DictReader(path.read_text().splitlines()))
     seeds = sorted({int(r["seed"]) for r in rows})
     its = sorted({int(r["iteration"]) for r in rows})
