@@ -14,6 +14,8 @@ TT="python3 benchmarks/train_throughput.py --iterations 1 --repeats 2"
 # each output line stamped with the time it came (to see where a process's start-up goes)
 run() { local t=$1; shift; echo "$(date +%T) + $*"; timeout "$t" "$@" 2>&1 | grep --line-buffered -v "Failed to import\|^WARNING" \
         | while IFS= read -r line; do echo "$(date +%T) $line"; done | tee /tmp/run.log | tail -20; }
+# each of N processes' share of the GPU's memory: GPU_SHARE (default 0.9, this call's share) divided by N
+mem_fraction() { python3 -c "print(round(${GPU_SHARE:-0.9} / $1, 3))"; }
 case "${1:-A}" in
 A)  # issues 3, 4, 6: every method at 16K hopper envs with the Gauss-Newton Fisher product, one process
     run 420 $TT --tasks hopper --methods rl rl+lstm gail gail+lstm-policy irl irl+simile --num-envs 16384 \
@@ -191,7 +193,7 @@ EX) # issue 37: MuJoCo experts by TRPO, several at once on one GPU (one process 
         if [ -f "$STATE/expert_$task.tar" ] && [ ! -d "$dir" ]; then tar -xf "$STATE/expert_$task.tar" -C /tmp/experts; fi
         if compgen -G "$dir/checkpoints/[0-9]*" > /dev/null; then resume=--resume
         else rm -rf "$dir"; fi  # a warm machine keeps /tmp: a folder without a checkpoint holds only logs
-        ( XLA_PYTHON_CLIENT_MEM_FRACTION=$(python3 -c "print(round(${GPU_SHARE:-0.9}/$n, 3))") timeout $((seconds + 170)) \
+        ( XLA_PYTHON_CLIENT_MEM_FRACTION=$(mem_fraction "$n") timeout $((seconds + 170)) \
             python3 -m simile_jax.cli expert --env "$task" --out "$dir" --iterations 5000 --num-envs "$envs" \
             --rollout-length "$rollout" --eval-every 100 --checkpoint-every 1 --max-kl 0.02 --eval-episodes 50 \
             --checkpoint-without-envs --max-seconds "$seconds" $resume 2>&1 | grep --line-buffered -v "Failed to import" \
@@ -240,7 +242,7 @@ PI) # issue 38: the pilot of SIMILE's readings on MuJoCo at the protocol's batch
             echo "== $name: finished earlier, not run"; tar -cf "$OUT/pilot_$name.tar" -C /tmp/pilot "$name"; continue
         fi
         if ls "$dir/checkpoints" 2>/dev/null | grep -qE '^[0-9]+$'; then resume=--resume; fi
-        ( export PYTHONUNBUFFERED=1 XLA_PYTHON_CLIENT_MEM_FRACTION=$(python3 -c "print(round(${GPU_SHARE:-0.9}/$n, 3))")
+        ( export PYTHONUNBUFFERED=1 XLA_PYTHON_CLIENT_MEM_FRACTION=$(mem_fraction "$n")
           timeout $((seconds - 20)) python3 -m simile_jax.cli train --env "$task" --method "$method" --seeds "$seeds" --demos "$demos" \
             --out "$dir" --iterations "$iters" --num-envs "$envs" --rollout-length "$rollout" --eval-every "$every" \
             --fisher-fraction "$fisher" --checkpoint-without-envs --max-seconds "$budget" $resume $extra 2>&1 \

@@ -71,8 +71,8 @@ def bench(env, demos, method: str, num_envs: int, rollout_length: int, iteration
     mesh = None if devices is None else train.make_mesh(devices)  # --devices: the sharded path
     trainer = train.make_trainer(config, env, mesh=mesh)
     if seeds == 1:
-        init, iteration = trainer.init, trainer.iteration
-        state = jax.jit(init)(jax.random.key(0))
+        iteration = trainer.iteration
+        state = jax.jit(trainer.init)(jax.random.key(0))
     else:  # as runner.run_training: init and iteration vmapped over the seeds, the demonstrations shared
         iteration = jax.vmap(trainer.iteration, in_axes=(0, None))
         state = jax.jit(jax.vmap(trainer.init))(jax.random.split(jax.random.key(0), seeds))
