@@ -1,0 +1,110 @@
+"""Print the table that opens experiments/REPORT.md: Table 1's 8 tasks x 5 methods, ours beside the paper's.
+
+    python3 experiments/opening_table.py [FOLDER ...]
+
+Each FOLDER is a results folder of `simile-jax reproduce` (its index.json); a (task, method) found in
+several comes from the first that has it. Without folders, DEFAULT_FOLDERS: the GPU grid first
+(issue 39, once it lands), then the classic Table 1 and the BC reruns against today's demonstrations.
+The `[mjx_cpu]` rows (a CPU budget, not the protocol) are left out on purpose.
+
+A cell: our normalised score ((score - random) / (expert - random), with our expert's and random
+policy's returns on our task) as the mean over seeds +- the half-width of the 95% Student t interval
+over seeds; the paper's Table 1 normalised by its own expert and random rows; the folder and the
+device of the run. BC cells add the mean-action score (the policy's mean action instead of a sample).
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+from simile_jax import report
+
+RESULTS = Path(__file__).resolve().parent / "results"
+DEFAULT_FOLDERS = ("table1_gpu", "table1", "table1_bc_cpu_new_experts", "table1_walker2d_bc_cpu")
+TASKS = ("cartpole", "acrobot", "mountaincar", "hopper", "walker2d", "halfcheetah", "ant", "humanoid")
+METHODS = ("bc", "irl", "irl+simile", "gail", "gail+simile")
+
+
+def device_name(summary: dict) -> str:
+    """'CPU', or the GPU's model ('H100', 'H200') from the run's recorded environment."""
+    device = summary.get("environment", {}).get("device", "?")
+    if device.startswith("cpu"):
+        return "CPU"
+    name = device.split(":", 1)[-1].replace("NVIDIA", "").split()
+    return name[0] if name else device
+
+
+def paper_normalized(task: str, method: str) -> float | None:
+    """The paper's Table 1 figure normalised by the paper's own expert and random rows, or None."""
+    value, expert, random = (report.paper_value(task, m) for m in (method, "expert", "random"))
+    if value is None or expert is None or random is None or expert[0] == random[0]:
+        return None
+    return (value[0] - random[0]) / (expert[0] - random[0])
+
+
+def mean_action_scores(folder: Path, results) -> dict[tuple[str, str], list[float]]:
+    """Normalised mean-action returns per seed from `folder/mean_action.jsonl`, one line per policy of
+    `simile-jax eval --policy FOLDER/TASK/METHOD/policies/seed_N --deterministic` (for runs older than
+    the summary's own `normalized_score_mean_action`); {} if the file is absent."""
+    path = folder / "mean_action.jsonl"
+    scores: dict[tuple[str, str], list[float]] = {}
+    if not path.exists():
+        return scores
+    for line in path.read_text().splitlines():
+        row = json.loads(line)
+        task, method = Path(row["policy"]).parts[-4:-2]
+        summary = results.get((task, method))
+        if summary is None or row["env"] != task:
+            continue
+        expert, random = summary["expert_score"], summary["random_score"]
+        scores.setdefault((task, method), []).append((row["return_mean"] - random) / (expert - random))
+    return scores
+
+
+def collect(folders: list[Path]) -> dict[tuple[str, str], tuple[dict, str]]:
+    """`{(task, method): (summary, folder name)}`, the first folder that has a run winning."""
+    found = {}
+    for folder in folders:
+        results = report.load_results(folder)
+        extra = mean_action_scores(folder, results)
+        for key, summary in results.items():
+            if key in extra and "normalized_score_mean_action" not in summary:
+                summary = {**summary, "normalized_score_mean_action": {"values": extra[key]}}
+            found.setdefault(key, (summary, folder.name))
+    return found
+
+
+def cell(task: str, method: str, found) -> str:
+    paper = paper_normalized(task, method)
+    paper_s = f"paper {paper:.3f}" if paper is not None else "paper n/a"
+    if (task, method) not in found:
+        return f"not run; {paper_s}"
+    summary, folder = found[(task, method)]
+    values = summary["normalized_score"]["values"]
+    mean, half = report.confidence_interval(values)
+    ours = f"**{mean:.3f}** +- {half:.3f}"
+    mean_action = summary.get("normalized_score_mean_action")
+    if mean_action:
+        ours += f" (mean action {report.confidence_interval(mean_action['values'])[0]:.3f})"
+    return f"{ours}; {paper_s}; `{folder}`, {device_name(summary)}, {len(values)} seeds"
+
+
+def table(found) -> str:
+    lines = ["| task | " + " | ".join(METHODS) + " |", "|---|" + "---|" * len(METHODS)]
+    for task in TASKS:
+        lines.append(f"| {task} | " + " | ".join(cell(task, m, found) for m in METHODS) + " |")
+    return "\n".join(lines)
+
+
+def main(argv: list[str]) -> None:
+    if argv:
+        folders = [Path(a) for a in argv]
+    else:
+        folders = [RESULTS / name for name in DEFAULT_FOLDERS if (RESULTS / name / "index.json").exists()]
+    print(table(collect(folders)))
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])
