@@ -30,7 +30,6 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 import numpy as np
-import orbax.checkpoint as ocp
 
 MANIFEST = "manifest.json"
 CALLS = "calls.json"  # beside the steps: each call that trained the run (`write_calls`)
@@ -131,12 +130,25 @@ class Checkpoints:
         if max_to_keep < 1:
             raise ValueError(f"max_to_keep must be >= 1, got {max_to_keep}")
         self.directory = Path(directory).absolute()
-        options = ocp.CheckpointManagerOptions(max_to_keep=max_to_keep, create=True, cleanup_tmp_directories=True,
-                                               enable_async_checkpointing=False)
-        self.manager = ocp.CheckpointManager(self.directory, options=options)
+        self.directory.mkdir(parents=True, exist_ok=True)
+        self.max_to_keep = max_to_keep
+        self._manager = None
+
+    @property
+    def manager(self):
+        """orbax's CheckpointManager of `directory`, made (and orbax imported, ~0.3 s) at first use, so that a
+        run's start-up does not wait for it."""
+        if self._manager is None:
+            import orbax.checkpoint as ocp
+
+            options = ocp.CheckpointManagerOptions(max_to_keep=self.max_to_keep, create=True,
+                                                   cleanup_tmp_directories=True, enable_async_checkpointing=False)
+            self._manager = ocp.CheckpointManager(self.directory, options=options)
+        return self._manager
 
     def close(self) -> None:
-        self.manager.close()
+        if self._manager is not None:
+            self._manager.close()
 
     def __enter__(self):
         return self
@@ -161,6 +173,8 @@ class Checkpoints:
         """Writes step `step` from its three items as `read` returns them, then its manifest."""
         if step in self.steps():
             raise CheckpointError(f"{self.directory / str(step)} exists already; quarantine it before saving again")
+        import orbax.checkpoint as ocp
+
         args = ocp.args.Composite(state=ocp.args.StandardSave(state), history=ocp.args.StandardSave(history),
                                   run=ocp.args.JsonSave(run))
         if not self.manager.save(step, args=args, force=True):
@@ -178,6 +192,8 @@ class Checkpoints:
         return self._items(step)
 
     def _items(self, step: int) -> tuple[dict, dict, dict]:
+        import orbax.checkpoint as ocp
+
         args = ocp.args.Composite(state=ocp.args.StandardRestore(), history=ocp.args.StandardRestore(),
                                   run=ocp.args.JsonRestore())
         try:

@@ -14,7 +14,6 @@ import os
 from pathlib import Path
 
 import jax
-import orbax.checkpoint as ocp
 
 import simile_jax
 from simile_jax import networks, normalizer
@@ -44,6 +43,8 @@ def save_policy(directory, policy_params, obs_stats, *, task: str, kind: str, hi
         meta["prev_action"] = False
     meta.update(extra or {})
     tree = {"params": jax.device_get(policy_params), "obs_stats": jax.device_get(obs_stats)}
+    import orbax.checkpoint as ocp  # here, not at the top: ~0.3 s of every run's start-up
+
     with ocp.StandardCheckpointer() as checkpointer:
         checkpointer.save(directory / "params", tree, force=True)
     tmp = directory / (POLICY_FILE + ".tmp")
@@ -82,6 +83,8 @@ def load_policy(directory, task: str | None = None):
                                       prev_action=meta.get("prev_action", True))
         target = {"params": policy.init(jax.random.key(0)),
                   "obs_stats": normalizer.init_stats(meta["observation_size"])}
+        import orbax.checkpoint as ocp
+
         with ocp.StandardCheckpointer() as checkpointer:
             tree = checkpointer.restore(directory / "params", target)
     except Exception as err:  # a missing, truncated or mismatched checkpoint: orbax raises many kinds
