@@ -128,28 +128,31 @@ N)  # issue 39: the grid's batch: what a training iteration of 3 seeds vmapped c
     run 540 $TT --tasks hopper --methods gail gail+simile irl+simile --num-envs 1024 4096 --seeds 3 \
         --fisher-fraction 0.1 --out "$OUT/train_hopper_3seeds.json"
     ;;
-R)  # issue 5: one (task, method) of the MuJoCo grid ([full] of experiments/table1.toml, 3 seeds vmapped
+R)  # issue 39: one (task, method) of the MuJoCo grid ([full] of experiments/table1.toml, 3 seeds vmapped
     # in one program): bash gpu_batch.sh R TASK METHOD [SECONDS] (default hopper gail+simile 450).
     # Stops after the evaluation block that passes SECONDS, checkpointed under /tmp/grid without the
     # env states (--checkpoint-without-envs: the MJX env states are 56 MiB at hopper's 3 x 4,096 envs,
     # too large for $OUT; a step without them is 2.5 MiB, benchmarks/results/env_state_size_cpu.json).
-    # Two files come back: $OUT/grid_results.tar (the whole results folder so far, every run's, without
-    # checkpoints) and $OUT/grid_TASK_METHOD_checkpoint.tar (this run's latest checkpoint step and its
-    # calls.json; '+' as '-').
-    # To go on in a later session, put them in tmp/grid/ here (the results tar replacing the older one)
-    # and name tmp/grid in carry: a machine without /tmp/grid unpacks the results tar, then every
-    # checkpoint tar. On the same warm machine the same command goes on from /tmp/grid. Humanoid's
-    # demonstrations (165 MB) are not in the repo: make experiments/demos/humanoid.npz there first
+    # Two files come back: $OUT/grid_results.tar (the whole results folder so far as table1_gpu/, every
+    # run's, without checkpoints, policies or TensorBoard) and $OUT/grid_TASK_METHOD_checkpoint.tar (this
+    # run's latest checkpoint step and its calls.json; '+' as '-'). Nothing needs carrying: after the
+    # call, `tar -xf grid_results.tar -C experiments/results` and put the checkpoint tar in
+    # experiments/gpu_state/, and commit both (the tar leaves once its run is finished). A machine
+    # without /tmp/grid starts from experiments/results/table1_gpu/ and the grid_*_checkpoint.tar there;
+    # on the same warm machine the same command goes on from /tmp/grid. Humanoid's demonstrations
+    # (194 MB) are not in the repo: make experiments/demos/humanoid.npz there first
     # (experiments/demos/README.md).
     task=${2:-hopper}; method=${3:-gail+simile}; seconds=${4:-450}
-    if [ ! -d /tmp/grid ] && [ -f tmp/grid/grid_results.tar ]; then
-        for f in tmp/grid/grid_results.tar tmp/grid/*_checkpoint.tar; do [ -f "$f" ] && tar -xf "$f" -C /tmp; done
-        echo "unpacked the carried tmp/grid/*.tar into /tmp/grid"
+    if [ ! -d /tmp/grid ] && [ -f experiments/results/table1_gpu/index.json ]; then
+        cp -r experiments/results/table1_gpu /tmp/grid
+        for f in "$STATE"/grid_*_checkpoint.tar; do [ -f "$f" ] && tar -xf "$f" -C /tmp; done
+        echo "copied experiments/results/table1_gpu and the grid checkpoints of $STATE into /tmp/grid"
     fi
     run $((seconds + 120)) python3 -m simile_jax.cli reproduce --tasks "$task" --methods "$method" \
         --demos-dir experiments/demos --out /tmp/grid --max-seconds "$seconds" --checkpoint-without-envs
     cp /tmp/run.log "/tmp/grid/reproduce_${task}_${method//+/-}_$(date +%H%M%S).log"
-    tar -cf "$OUT/grid_results.tar" -C /tmp --exclude checkpoints grid
+    tar -cf "$OUT/grid_results.tar" -C /tmp --exclude checkpoints --exclude policies --exclude tensorboard \
+        --transform 's,^grid,table1_gpu,' grid
     ck=grid/$task/$method/checkpoints
     last=$(ls /tmp/$ck 2>/dev/null | grep -E '^[0-9]+$' | sort -n | tail -1)
     # with calls.json beside it: every call's iterations and seconds (checkpoint.write_calls)
