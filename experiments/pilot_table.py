@@ -11,6 +11,10 @@ policy's reward, `(sum w)^2 / sum w^2` of the per-step weights of the last check
 `fusion_reward="uniform"`); entropy and positions are means over seeds. Normalised figures are of the
 mean over seeds.
 Unfinished runs (no evaluation.json) are listed from their eval_curve.csv, marked as such.
+
+`--classifier` adds, per run and block of iterations (BLOCKS), the means over seeds and iterations of
+metrics.csv's classifier accuracies (on the policy's windows or steps, on the expert's, on held-out expert
+data), the policy's reward a step and its entropy: what REPORT section 1b quotes of the classifiers.
 """
 
 from __future__ import annotations
@@ -64,6 +68,37 @@ def _effective_positions(run: Path) -> float | None:
     if config.get("fusion_reward") == "uniform":  # the alphas fuse only the classifier's loss
         return float(weights.shape[1])
     return float(np.mean(weights.sum(axis=1) ** 2 / (weights**2).sum(axis=1)))  # mean over seeds
+
+
+BLOCKS = ((1, 40), (41, 100), (101, 160), (161, 200))
+CLASSIFIER_COLUMNS = (("classifier/policy_accuracy", "policy"), ("classifier/expert_accuracy", "expert"),
+                      ("classifier/held_out_expert_accuracy", "held-out expert"), ("reward_mean", "reward a step"),
+                      ("entropy", "entropy"))
+
+
+def classifier_blocks(run: Path, blocks=BLOCKS) -> list[tuple[tuple[int, int], dict[str, float]]]:
+    """Per block `(first, last)` of iterations that metrics.csv reaches: `{column: mean over its rows}` (every
+    seed and iteration in the block) for the CLASSIFIER_COLUMNS it has; `last` is the last iteration logged
+    in the block (an unfinished run's last block is shorter)."""
+    rows = list(csv.DictReader((run / "metrics.csv").read_text().splitlines()))
+    out = []
+    for first, last in blocks:
+        inside = [r for r in rows if first <= int(r["iteration"]) <= last]
+        if inside:
+            means = {name: float(np.mean([float(r[name]) for r in inside]))
+                     for name, _ in CLASSIFIER_COLUMNS if name in inside[0]}
+            out.append(((first, max(int(r["iteration"]) for r in inside)), means))
+    return out
+
+
+def classifier_table(runs: list[Path]) -> str:
+    lines = ["| run | iterations | " + " | ".join(label for _, label in CLASSIFIER_COLUMNS) + " |",
+             "|---|---|" + "---|" * len(CLASSIFIER_COLUMNS)]
+    for run in runs:
+        for (first, last), means in classifier_blocks(run):
+            cells = [f"{means[name]:.3f}" if name in means else "-" for name, _ in CLASSIFIER_COLUMNS]
+            lines.append(f"| {run.name} | {first}-{last} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
 
 
 def row(run: Path, expert: float, random: float) -> dict:
@@ -122,12 +157,17 @@ def main(argv=None) -> int:
     parser.add_argument("--task", required=True, help="only runs of this task (folder names TASK_METHOD)")
     parser.add_argument("--demos", type=Path, help="the runs' demonstrations (default: experiments/demos/TASK.npz)")
     parser.add_argument("--plot", type=Path, help="write the normalised curves to this PNG")
+    parser.add_argument("--classifier", action="store_true",
+                        help="also the classifiers' accuracies, reward and entropy per block of iterations")
     args = parser.parse_args(argv)
     runs = sorted(p for p in args.root.iterdir()
                   if p.is_dir() and p.name.startswith(args.task + "_") and (p / "eval_curve.csv").exists())
     expert, random = anchors(args.demos or Path(__file__).parent / "demos" / f"{args.task}.npz")
     print(f"expert {expert:.1f}, random {random:.1f}")
     print(table([row(r, expert, random) for r in runs]))
+    if args.classifier:
+        print()
+        print(classifier_table(runs))
     if args.plot:
         plot(runs, expert, random, args.plot)
     return 0

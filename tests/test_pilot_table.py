@@ -65,3 +65,18 @@ def test_main_prints_the_tasks_runs(tmp_path, capsys):
     assert "expert 200.0, random -100.0" in out
     assert "| hopper_gail | 1 | 20 | 80 +- 2 | 0.600 | 0.550 | 0.600 | -1 | 3.00 | - |" in out
     assert "walker2d" not in out
+
+
+def test_classifier_blocks_by_hand(tmp_path):
+    run = tmp_path / "hopper_gail-simile"
+    run.mkdir()
+    rows = ["seed,iteration,classifier/policy_accuracy,classifier/expert_accuracy,reward_mean,entropy",
+            "0,1,0.5,0.7,1.0,4.0", "1,1,0.7,0.9,3.0,2.0", "0,41,0.9,0.8,0.5,1.0", "0,45,1.0,1.0,0.25,3.0"]
+    (run / "metrics.csv").write_text("\n".join(rows) + "\n")
+    blocks = pilot_table.classifier_blocks(run)
+    assert [b for b, _ in blocks] == [(1, 1), (41, 45)]  # the last iteration logged in each block
+    assert blocks[0][1] == {"classifier/policy_accuracy": 0.6, "classifier/expert_accuracy": 0.8,
+                            "reward_mean": 2.0, "entropy": 3.0}
+    assert blocks[1][1]["reward_mean"] == 0.375
+    text = pilot_table.classifier_table([run])
+    assert "| hopper_gail-simile | 41-45 | 0.950 | 0.900 | - | 0.375 | 2.000 |" in text
