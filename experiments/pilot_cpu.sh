@@ -12,16 +12,17 @@
 # so an unfinished run's latest checkpoint goes to experiments/gpu_state/pilot_cpu_TASK_METHOD.tar
 # (commit it: the next session's call unpacks it and resumes).
 # In the env: ENVS=1024 ROLLOUT=50 ITERS=200 EVAL_EVERY=20 SEED=0; EXTRA adds train options to every
-# run and SUFFIX to its name, e.g. EXTRA="--classifier-window 5" SUFFIX=-window5.
+# run and SUFFIX to its name, e.g. EXTRA="--classifier-window 5" SUFFIX=-window5; ROOT another results
+# folder (e.g. experiments/results/pilot_cpu_new_expert, its tars then named after it).
 set -u
 seconds=$1; task=$2; shift 2
 envs=${ENVS:-1024}; rollout=${ROLLOUT:-50}; iters=${ITERS:-200}; every=${EVAL_EVERY:-20}; seed=${SEED:-0}
 extra=${EXTRA:-}; suffix=${SUFFIX:-}
-root=experiments/results/pilot_cpu; demos=experiments/demos/$task.npz; state=experiments/gpu_state
+root=${ROOT:-experiments/results/pilot_cpu}; demos=experiments/demos/$task.npz; state=experiments/gpu_state
 end=$(( $(date +%s) + seconds ))
 mkdir -p "$root"
 for method in "$@"; do
-    name=${task}_${method//+/-}$suffix; dir=$root/$name; tar=$state/pilot_cpu_$name.tar
+    name=${task}_${method//+/-}$suffix; dir=$root/$name; tar=$state/$(basename "$root")_$name.tar
     if [ -f "$dir/evaluation.json" ]; then echo "== $dir: done"; continue; fi
     if [ -f "$tar" ] && ! ls "$dir/checkpoints" 2>/dev/null | grep -qE '^[0-9]+$'; then
         mkdir -p "$dir"; tar -xf "$tar" -C "$dir"; fi

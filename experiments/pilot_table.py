@@ -11,6 +11,8 @@ policy's reward, `(sum w)^2 / sum w^2` of the per-step weights of the last check
 `fusion_reward="uniform"`); entropy and positions are means over seeds. Normalised figures are of the
 mean over seeds.
 Unfinished runs (no evaluation.json) are listed from their eval_curve.csv, marked as such.
+`--group-seeds` takes folders `NAME`, `NAME-seed1`, ... (`experiments/pilot_cpu.sh` with `SEED=N
+SUFFIX=-seedN`, one seed each) as the seeds of one run `NAME`.
 
 `--classifier` adds, per run and block of iterations (BLOCKS), the means over seeds and iterations of
 metrics.csv's classifier accuracies (on the policy's windows or steps, on the expert's, on held-out expert
@@ -22,6 +24,7 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+import re
 import sys
 from pathlib import Path
 
@@ -29,22 +32,46 @@ import numpy as np
 
 from simile_jax import report
 
+SEED_SUFFIX = re.compile(r"-seed\d+$")
 
-def _curve(run: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+
+def _folders(run) -> list[Path]:
+    """A run is one folder, or several of one seed each (`--group-seeds`): their folders."""
+    return list(run) if isinstance(run, (list, tuple)) else [run]
+
+
+def _name(run) -> str:
+    return SEED_SUFFIX.sub("", _folders(run)[0].name)
+
+
+def _curve(run) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
     """`iteration [E]`, `return_mean [E]`, `return_std [E]` and the number of seeds, from eval_curve.csv.
 
     The mean is over seeds; the spread is over the one seed's evaluation episodes, or over the seeds'
-    means when there are several (the rows of the iterations every seed has reached)."""
-    curve = report.read_curve(run / "eval_curve.csv")
-    reached = ~np.isnan(curve["return_mean"]).any(axis=0)
-    its, means = curve["iteration"][reached], curve["return_mean"][:, reached]  # [E], [S, E]
+    means when there are several (the rows of the iterations every seed has reached, in every folder)."""
+    curves = [report.read_curve(f / "eval_curve.csv") for f in _folders(run)]
+    its = curves[0]["iteration"]
+    for c in curves[1:]:
+        its = np.intersect1d(its, c["iteration"])
+    pick = lambda c, key: c[key][:, np.searchsorted(c["iteration"], its)]
+    means = np.concatenate([pick(c, "return_mean") for c in curves])  # [S, E]
+    stds = np.concatenate([pick(c, "return_std") for c in curves])
+    reached = ~np.isnan(means).any(axis=0)
+    its, means, stds = its[reached], means[:, reached], stds[:, reached]
     seeds = means.shape[0]
-    std = curve["return_std"][0, reached] if seeds == 1 else means.std(axis=0)
+    std = stds[0] if seeds == 1 else means.std(axis=0)
     return its, means.mean(axis=0), std, seeds
 
 
-def _last_metric(run: Path, name: str) -> float | None:
+def _mean_of(values) -> float | None:
+    values = [v for v in values if v is not None]
+    return float(np.mean(values)) if values else None
+
+
+def _last_metric(run, name: str) -> float | None:
     """`name` at the last logged iteration of metrics.csv, the mean over seeds; None without it."""
+    if len(_folders(run)) > 1:
+        return _mean_of(_last_metric(f, name) for f in _folders(run))
     path = run / "metrics.csv"
     if not path.exists():
         return None
@@ -55,8 +82,10 @@ def _last_metric(run: Path, name: str) -> float | None:
     return float(np.mean([float(r[name]) for r in rows if int(r["iteration"]) == last]))
 
 
-def _effective_positions(run: Path) -> float | None:
+def _effective_positions(run) -> float | None:
     """`(sum w)^2 / sum w^2` of the last checkpoint's per-step reward weights (AdaBoost runs), else None."""
+    if len(_folders(run)) > 1:
+        return _mean_of(_effective_positions(f) for f in _folders(run))
     meta_files = sorted((run / "checkpoints").glob("*/run/metadata"), key=lambda p: int(p.parts[-3]))
     config = json.loads(meta_files[-1].read_text())["config"] if meta_files else {}
     if config.get("fusion") != "adaboost":
@@ -76,11 +105,11 @@ CLASSIFIER_COLUMNS = (("classifier/policy_accuracy", "policy"), ("classifier/exp
                       ("entropy", "entropy"))
 
 
-def classifier_blocks(run: Path, blocks=BLOCKS) -> list[tuple[tuple[int, int], dict[str, float]]]:
+def classifier_blocks(run, blocks=BLOCKS) -> list[tuple[tuple[int, int], dict[str, float]]]:
     """Per block `(first, last)` of iterations that metrics.csv reaches: `{column: mean over its rows}` (every
     seed and iteration in the block) for the CLASSIFIER_COLUMNS it has; `last` is the last iteration logged
     in the block (an unfinished run's last block is shorter)."""
-    rows = list(csv.DictReader((run / "metrics.csv").read_text().splitlines()))
+    rows = [r for f in _folders(run) for r in csv.DictReader((f / "metrics.csv").read_text().splitlines())]
     out = []
     for first, last in blocks:
         inside = [r for r in rows if first <= int(r["iteration"]) <= last]
@@ -91,21 +120,22 @@ def classifier_blocks(run: Path, blocks=BLOCKS) -> list[tuple[tuple[int, int], d
     return out
 
 
-def classifier_table(runs: list[Path]) -> str:
+def classifier_table(runs: list) -> str:
     lines = ["| run | iterations | " + " | ".join(label for _, label in CLASSIFIER_COLUMNS) + " |",
              "|---|---|" + "---|" * len(CLASSIFIER_COLUMNS)]
     for run in runs:
         for (first, last), means in classifier_blocks(run):
             cells = [f"{means[name]:.3f}" if name in means else "-" for name, _ in CLASSIFIER_COLUMNS]
-            lines.append(f"| {run.name} | {first}-{last} | " + " | ".join(cells) + " |")
+            lines.append(f"| {_name(run)} | {first}-{last} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 
-def row(run: Path, expert: float, random: float) -> dict:
+def row(run, expert: float, random: float) -> dict:
     its, mean, std, seeds = _curve(run)
     norm = (mean - random) / (expert - random)
     reached = its[norm >= 0.9]
-    return {"run": run.name, "seeds": seeds, "done": (run / "evaluation.json").exists(), "iterations": int(its[-1]),
+    done = all((f / "evaluation.json").exists() for f in _folders(run))
+    return {"run": _name(run), "seeds": seeds, "done": done, "iterations": int(its[-1]),
             "final": (float(mean[-1]), float(std[-1])), "final_normalized": float(norm[-1]),
             "last3_normalized": float(norm[-3:].mean()), "best_normalized": float(norm.max()),
             "iterations_to_90": int(reached[0]) if len(reached) else -1,
@@ -132,7 +162,7 @@ def table(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
-def plot(runs: list[Path], expert: float, random: float, path: Path) -> None:
+def plot(runs: list, expert: float, random: float, path: Path) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -141,7 +171,7 @@ def plot(runs: list[Path], expert: float, random: float, path: Path) -> None:
     fig, ax = plt.subplots(figsize=(7, 4.5))
     for run in runs:
         its, mean, _, _ = _curve(run)
-        ax.plot(its, (mean - random) / (expert - random), marker="o", ms=3, label=run.name)
+        ax.plot(its, (mean - random) / (expert - random), marker="o", ms=3, label=_name(run))
     ax.axhline(1.0, color="k", lw=0.8, ls="--", label="expert")
     ax.axhline(0.0, color="grey", lw=0.8, ls=":", label="random")
     ax.set_xlabel("iteration")
@@ -159,9 +189,16 @@ def main(argv=None) -> int:
     parser.add_argument("--plot", type=Path, help="write the normalised curves to this PNG")
     parser.add_argument("--classifier", action="store_true",
                         help="also the classifiers' accuracies, reward and entropy per block of iterations")
+    parser.add_argument("--group-seeds", action="store_true",
+                        help="folders NAME, NAME-seed1, NAME-seed2, ... (one seed each) are one run's seeds")
     args = parser.parse_args(argv)
     runs = sorted(p for p in args.root.iterdir()
                   if p.is_dir() and p.name.startswith(args.task + "_") and (p / "eval_curve.csv").exists())
+    if args.group_seeds:
+        groups: dict[str, list[Path]] = {}
+        for p in runs:
+            groups.setdefault(SEED_SUFFIX.sub("", p.name), []).append(p)
+        runs = list(groups.values())
     expert, random = anchors(args.demos or Path(__file__).parent / "demos" / f"{args.task}.npz")
     print(f"expert {expert:.1f}, random {random:.1f}")
     print(table([row(r, expert, random) for r in runs]))

@@ -80,3 +80,17 @@ def test_classifier_blocks_by_hand(tmp_path):
     assert blocks[1][1]["reward_mean"] == 0.375
     text = pilot_table.classifier_table([run])
     assert "| hopper_gail-simile | 41-45 | 0.950 | 0.900 | - | 0.375 | 2.000 |" in text
+
+
+def test_seed_folders_grouped_as_one_run(tmp_path, capsys):
+    # the same two seeds as test_row_over_seeds_by_hand, one folder each: the same row
+    demos = _demos(tmp_path / "demos.npz", expert=100.0, random=0.0)
+    root = tmp_path / "runs"
+    root.mkdir()
+    _run(root, "hopper_gail", [(10, 10.0, 1.0), (20, 60.0, 9.0), (30, 70.0, 9.0)], entropy=4.0, done=True)
+    _run(root, "hopper_gail-seed1", [(20, 40.0, 9.0), (10, 30.0, 1.0)], entropy=6.0, done=True)
+    r = pilot_table.row([root / "hopper_gail", root / "hopper_gail-seed1"], expert=100.0, random=0.0)
+    assert r["run"] == "hopper_gail" and r["seeds"] == 2 and r["iterations"] == 20 and r["done"]
+    assert r["final"] == (50.0, 10.0) and r["entropy"] == 5.0
+    assert pilot_table.main([str(root), "--task", "hopper", "--demos", str(demos), "--group-seeds"]) == 0
+    assert "| hopper_gail | 2 | 20 | 50 +- 10 | 0.500 |" in capsys.readouterr().out
