@@ -24,16 +24,27 @@ def random_score_of(env, demos) -> float:
 
 
 def config_for(task: str, method: str, env, demos, **overrides) -> train.TrainConfig:
-    """The TrainConfig of `method` on `task` with the task's defaults and `overrides`."""
+    """The TrainConfig of `method` on `task` with the task's defaults and `overrides` (None: the default).
+
+    An LSTM classifier's window is the task's `simile_window` unless the method's switches or the
+    overrides name one."""
     defaults = _task_defaults(task)
     fields = dict(num_envs=defaults.num_envs, rollout_length=defaults.rollout_length,
                   num_iterations=defaults.num_iterations, reward_form=defaults.reward_form,
                   classifier_lr=defaults.classifier_lr)
-    fields.update(methods.method_switches(method))
+    switches = methods.method_switches(method)
+    fields.update(switches)
+    if fields["classifier"] == "lstm" and "classifier_window" not in switches:
+        fields["classifier_window"] = defaults.simile_window
     if demos is not None:
         fields["expert_score"] = float(demos.metadata["expert_score_mean"])
         fields["random_score"] = random_score_of(env, demos)
     fields.update({k: v for k, v in overrides.items() if v is not None})
+    window, rollout = fields.get("classifier_window", 0), fields["rollout_length"]
+    if fields["classifier"] == "lstm" and overrides.get("classifier_window") is None and window and rollout % window:
+        raise ValueError(f"{task}'s LSTM classifier reads {window}-step windows (methods.TASK_DEFAULTS, "
+                         f"simile_window), which do not divide the rollout length {rollout}; pass a classifier "
+                         f"window that does (--classifier-window), or 0 for the whole rollout")
     return train.TrainConfig(**fields)
 
 

@@ -44,6 +44,10 @@ METHOD_SWITCHES: dict[str, dict] = {
     # ... and the LSTM policy without a_{t-1} (TrainConfig.policy_prev_action)
     "gail+simile-no-prev-action": {**_GAIL, **_SIMILE, "policy_prev_action": False},
     "gail+lstm-policy-no-prev-action": {**_GAIL, "policy": "lstm", "policy_prev_action": False},
+    # SIMILE with classifier windows as long as the rollout, whatever the task's `simile_window` (the
+    # reading of every SIMILE result before the pilot chose 5 steps on MuJoCo; issue 38)
+    "gail+simile-rollout-window": {**_GAIL, **_SIMILE, "classifier_window": 0},
+    "irl+simile-rollout-window": {**_IRL, **_SIMILE, "classifier_window": 0},
 }
 # TRPO on the true reward, MLP or LSTM policy (experts; the policy's learning or cost alone, without
 # a classifier): for sweeps and benchmarks, not imitation methods, so not in METHOD_NAMES
@@ -82,17 +86,26 @@ class TaskDefaults(NamedTuple):
     # 200-330 (3 seeds); at 1e-4 two seeds of three reached 1,197 and 1,721 (GAIL: best 1,546
     # against 612 at 1e-3; IRL and IRL+SIMILE no worse). Not yet checked on the other four.
     classifier_lr: float = 1e-3
+    # Steps per window of an LSTM classifier (SIMILE's discriminator or reward net; TrainConfig.
+    # classifier_window, 0: the whole rollout). The paper has the agent refer to "a few prior states" and
+    # leaves the windows' length open. MuJoCo's 5 comes from the reading pilot at the protocol's batch
+    # (issue 38, experiments/REPORT.md section 1b, docs/simile.md): with 50-step windows the recurrent
+    # classifier told policy from expert almost perfectly and GAIL+SIMILE stayed below the random policy
+    # on halfcheetah (3 seeds, GPU), while 5-step windows learned faster than GAIL there (3 seeds, the
+    # CPU's C backend) and were level with it on hopper (3 seeds, GPU). Methods named `*-rollout-window`
+    # keep the whole rollout. A method with an MLP classifier ignores this.
+    simile_window: int = 0
 
 
 TASK_DEFAULTS: dict[str, TaskDefaults] = {
     "cartpole": TaskDefaults(10, "positive", 100, 50, 50, 60),
     "acrobot": TaskDefaults(10, "negative", 100, 50, 150, 100, classifier_lr=1e-4),
     "mountaincar": TaskDefaults(10, "negative", 100, 50, 150, 150, classifier_lr=1e-4),
-    "ant": TaskDefaults(25, "positive", 4096, 50, 500, 500, classifier_lr=1e-4),
-    "halfcheetah": TaskDefaults(25, "positive", 4096, 50, 500, 500, classifier_lr=1e-4),
-    "hopper": TaskDefaults(25, "positive", 4096, 50, 500, 500, classifier_lr=1e-4),
-    "humanoid": TaskDefaults(240, "positive", 4096, 50, 1500, 1500, classifier_lr=1e-4),
-    "walker2d": TaskDefaults(25, "positive", 4096, 50, 500, 500, classifier_lr=1e-4),
+    "ant": TaskDefaults(25, "positive", 4096, 50, 500, 500, classifier_lr=1e-4, simile_window=5),
+    "halfcheetah": TaskDefaults(25, "positive", 4096, 50, 500, 500, classifier_lr=1e-4, simile_window=5),
+    "hopper": TaskDefaults(25, "positive", 4096, 50, 500, 500, classifier_lr=1e-4, simile_window=5),
+    "humanoid": TaskDefaults(240, "positive", 4096, 50, 1500, 1500, classifier_lr=1e-4, simile_window=5),
+    "walker2d": TaskDefaults(25, "positive", 4096, 50, 500, 500, classifier_lr=1e-4, simile_window=5),
 }
 # Partially observed variants (docs/tasks.md) imitate with their task's settings.
 TASK_DEFAULTS.update({f"{name}-po": TASK_DEFAULTS[name]

@@ -339,10 +339,11 @@ def test_importing_mjx_prints_no_warp_lines():
 
 
 def test_the_mujoco_demonstrations_are_shipped():
-    """Every experiments/demos/TASK.npz is the package's `assets.demos_path(TASK)` (a link the wheel copies)."""
+    """Every experiments/demos/TASK.npz is the package's `assets.demos_path(TASK)` (a link the wheel copies),
+    but humanoid's: too large to ship (git ignores it; a checkout has it only if someone made it there)."""
     made = sorted((Path(__file__).parents[1] / "experiments" / "demos").glob("*.npz"))
     assert {p.stem for p in made} >= {"ant", "halfcheetah", "hopper", "walker2d"}
-    for path in made:
+    for path in (p for p in made if p.stem != "humanoid"):
         assert assets.demos_path(path.stem).samefile(path), path
 
 
