@@ -36,14 +36,6 @@ def device_name(summary: dict) -> str:
     return name[0] if name else device
 
 
-def paper_normalized(task: str, method: str) -> float | None:
-    """The paper's Table 1 figure normalised by the paper's own expert and random rows, or None."""
-    value, expert, random = (report.paper_value(task, m) for m in (method, "expert", "random"))
-    if value is None or expert is None or random is None or expert[0] == random[0]:
-        return None
-    return (value[0] - random[0]) / (expert[0] - random[0])
-
-
 def mean_action_scores(folder: Path, results) -> dict[tuple[str, str], list[float]]:
     """Normalised mean-action returns per seed from `folder/mean_action.jsonl`, one line per policy of
     `simile-jax eval --policy FOLDER/TASK/METHOD/policies/seed_N --deterministic` (for runs older than
@@ -77,7 +69,7 @@ def collect(folders: list[Path]) -> dict[tuple[str, str], tuple[dict, str]]:
 
 
 def cell(task: str, method: str, found) -> str:
-    paper = paper_normalized(task, method)
+    paper = report.paper_normalized(task, method)
     paper_s = f"paper {paper:.3f}" if paper is not None else "paper n/a"
     if (task, method) not in found:
         return f"not run; {paper_s}"

@@ -43,6 +43,15 @@ def paper_value(task: str, method: str):
     return paper_table1().get((_PAPER_TASK.get(task, task), _PAPER_METHOD.get(method, method)))
 
 
+def paper_normalized(task: str, method: str) -> float | None:
+    """The paper's Table 1 figure of `method` on `task` normalised by the paper's own expert and random
+    rows, or None where a figure is illegible."""
+    value, expert, random = (paper_value(task, m) for m in (method, "expert", "random"))
+    if value is None or expert is None or random is None or expert[0] == random[0]:
+        return None
+    return (value[0] - random[0]) / (expert[0] - random[0])
+
+
 def table1_row(task: str, results: dict[str, dict]) -> str:
     """A markdown table: our mean +- std over seeds beside the paper's figure, per method."""
     lines = [f"| {task} | ours (mean +- std over seeds) | paper (Table 1) |", "|---|---|---|"]
@@ -181,8 +190,7 @@ def normalized_table(results) -> str:
         for t in tasks:
             s = results.get((t, method))
             ours = normalized(results, t, s) if s else None
-            paper, pe, pr = paper_value(t, method), paper_value(t, "expert"), paper_value(t, "random")
-            paper_norm = (paper[0] - pr[0]) / (pe[0] - pr[0]) if paper and pe and pr and pe[0] != pr[0] else None
+            paper_norm = paper_normalized(t, method)
             ours_s = f"{ours[0]:.3f} +- {ours[1]:.3f}" if ours else "-"
             cells.append(f"{ours_s} / {paper_norm:.3f}" if paper_norm is not None else f"{ours_s} / n/a")
         lines.append(f"| {method} | " + " | ".join(cells) + " |")

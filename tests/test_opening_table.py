@@ -8,6 +8,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from experiments import opening_table  # noqa: E402
+from simile_jax import report  # noqa: E402
 
 
 def _folder(root: Path, runs: list[tuple[str, str, list[float], str]]) -> Path:
@@ -30,8 +31,8 @@ def test_device_names():
 
 def test_paper_normalized_by_hand():
     # Hopper GAIL 3560.85, expert 3571.38, random 14.47 (anchors/simile_table1.csv)
-    assert math.isclose(opening_table.paper_normalized("hopper", "gail"), (3560.85 - 14.47) / (3571.38 - 14.47))
-    assert opening_table.paper_normalized("hopper", "gail+simile") is None  # illegible in the paper
+    assert math.isclose(report.paper_normalized("hopper", "gail"), (3560.85 - 14.47) / (3571.38 - 14.47))
+    assert report.paper_normalized("hopper", "gail+simile") is None  # illegible in the paper
 
 
 def test_first_folder_wins_and_missing_cells_say_so(tmp_path):
