@@ -41,7 +41,8 @@ def _folders(run) -> list[Path]:
 
 
 def _name(run) -> str:
-    return SEED_SUFFIX.sub("", _folders(run)[0].name)
+    """A folder's own name; a group of seed folders' name without its `-seedN`."""
+    return run.name if isinstance(run, Path) else SEED_SUFFIX.sub("", run[0].name)
 
 
 def _curve(run) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
@@ -197,7 +198,7 @@ def main(argv=None) -> int:
     if args.group_seeds:
         groups: dict[str, list[Path]] = {}
         for p in runs:
-            groups.setdefault(SEED_SUFFIX.sub("", p.name), []).append(p)
+            groups.setdefault(_name([p]), []).append(p)
         runs = list(groups.values())
     expert, random = anchors(args.demos or Path(__file__).parent / "demos" / f"{args.task}.npz")
     print(f"expert {expert:.1f}, random {random:.1f}")

@@ -94,3 +94,8 @@ def test_seed_folders_grouped_as_one_run(tmp_path, capsys):
     assert r["final"] == (50.0, 10.0) and r["entropy"] == 5.0
     assert pilot_table.main([str(root), "--task", "hopper", "--demos", str(demos), "--group-seeds"]) == 0
     assert "| hopper_gail | 2 | 20 | 50 +- 10 | 0.500 |" in capsys.readouterr().out
+
+
+def test_a_seed_folder_alone_keeps_its_name(tmp_path):
+    run = _run(tmp_path, "hopper_gail-seed1", [(10, 10.0, 1.0)], entropy=4.0, done=True)
+    assert pilot_table.row(run, expert=100.0, random=0.0)["run"] == "hopper_gail-seed1"
