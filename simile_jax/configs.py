@@ -34,14 +34,16 @@ def config_for(task: str, method: str, env, demos, **overrides) -> train.TrainCo
                   classifier_lr=defaults.classifier_lr)
     switches = methods.method_switches(method)
     fields.update(switches)
-    if fields["classifier"] == "lstm" and "classifier_window" not in switches:
+    task_window = (fields["classifier"] == "lstm" and "classifier_window" not in switches
+                   and overrides.get("classifier_window") is None)
+    if task_window:
         fields["classifier_window"] = defaults.simile_window
     if demos is not None:
         fields["expert_score"] = float(demos.metadata["expert_score_mean"])
         fields["random_score"] = random_score_of(env, demos)
     fields.update({k: v for k, v in overrides.items() if v is not None})
-    window, rollout = fields.get("classifier_window", 0), fields["rollout_length"]
-    if fields["classifier"] == "lstm" and overrides.get("classifier_window") is None and window and rollout % window:
+    window, rollout = defaults.simile_window, fields["rollout_length"]
+    if task_window and window and rollout % window:  # what the caller did not choose gets its own message
         raise ValueError(f"{task}'s LSTM classifier reads {window}-step windows (methods.TASK_DEFAULTS, "
                          f"simile_window), which do not divide the rollout length {rollout}; pass a classifier "
                          f"window that does (--classifier-window), or 0 for the whole rollout")
