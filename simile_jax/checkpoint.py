@@ -37,7 +37,12 @@ FORMAT_VERSION = 1
 
 
 class CheckpointError(RuntimeError):
-    """No intact checkpoint to restore, or checkpoints of another run."""
+    """No intact checkpoint to restore, or checkpoints of another run (then `differences` maps each config
+    key that differs to its `(stored, asked)` values)."""
+
+    def __init__(self, message: str, differences: dict | None = None):
+        super().__init__(message)
+        self.differences = differences or {}
 
 
 class CheckpointWarning(UserWarning):
@@ -237,7 +242,8 @@ class Checkpoints:
                 diff = sorted(k for k in set(config) | set(stored) if config.get(k) != stored.get(k))
                 detail = ", ".join(f"{k}: {stored.get(k)!r} there, {config.get(k)!r} here" for k in diff[:4])
                 raise CheckpointError(f"{where} was written by another run ({detail}); resume with the same "
-                                      f"options or choose another output folder")
+                                      f"options or choose another output folder",
+                                      {k: (stored.get(k), config.get(k)) for k in diff})
         expected = {k: (v.shape, v.dtype) for k, v in jax.eval_shape(_payload, state_like).items()}
         if run["state"] != _describe(state_like) or {k: (v.shape, v.dtype) for k, v in saved.items()} != expected:
             raise CheckpointError(f"{where} holds a training state of another structure than this run's")

@@ -31,6 +31,7 @@ saves the latest checkpoint's expert as it is (for a run killed before it saved)
 
 from __future__ import annotations
 
+import _thread
 import argparse
 import contextlib
 import json
@@ -70,6 +71,7 @@ class _Session:
 
     def __init__(self, bar: bool):
         self.presses, self.chunks, self.waits = 0, 0, False
+        self._redelivered = False
         self.on_first_chunk = []
         self._bar, self._task, self._old_handler = None, None, None
         if bar:
@@ -81,6 +83,7 @@ class _Session:
     def __enter__(self) -> _Session:
         if threading.current_thread() is threading.main_thread():
             self._old_handler = signal.signal(signal.SIGINT, self._interrupt)
+            self._old_unraisablehook, sys.unraisablehook = sys.unraisablehook, self._unraisable
         if self._bar is not None:
             self._bar.start()
         return self
@@ -90,6 +93,7 @@ class _Session:
             self._bar.stop()
         if self._old_handler is not None:
             signal.signal(signal.SIGINT, self._old_handler)
+            sys.unraisablehook = self._old_unraisablehook
         # Ctrl-C that lands inside a C++ call (XLA compiling, a callback from it) can come out of it as
         # another exception, with the KeyboardInterrupt only as its cause or not at all
         if self.presses and isinstance(exc, Exception) and not isinstance(exc, Interrupted):
@@ -119,11 +123,24 @@ class _Session:
         return self.presses > 0
 
     def _interrupt(self, signum, frame) -> None:
-        self.presses += 1
-        if self.presses == 1 and self.waits and self.chunks:
-            self.log("Ctrl-C: the run stops when its chunk ends, checkpointed there; Ctrl-C again stops at once")
-            return
+        if self._redelivered:
+            self._redelivered = False
+        else:
+            self.presses += 1
+            if self.presses == 1 and self.waits and self.chunks:
+                self.log("Ctrl-C: the run stops when its chunk ends, checkpointed there; Ctrl-C again stops at once")
+                return
         raise KeyboardInterrupt
+
+    def _unraisable(self, unraisable) -> None:
+        """Python drops an exception raised in a gc callback (JAX's runs while XLA compiles), a weakref
+        callback or a finalizer: a Ctrl-C that lands there is delivered again, to stop at the next place
+        that can raise."""
+        if issubclass(unraisable.exc_type, KeyboardInterrupt) and self.presses:
+            self._redelivered = True  # from another thread: here it would run the handler at once, inside the hook
+            threading.Timer(0.001, _thread.interrupt_main, (signal.SIGINT,)).start()
+        else:
+            self._old_unraisablehook(unraisable)
 
 
 class _Parser(argparse.ArgumentParser):
@@ -331,7 +348,7 @@ def _build_parser() -> argparse.ArgumentParser:
                    help="steps per env per iteration (task default)")
     p.add_argument("--classifier-window", type=_positive_int, default=None,
                    help="steps per window of the discriminator / reward net, a divisor of the rollout length "
-                        "(default: the whole rollout)")
+                        "(default: 5 for SIMILE's LSTM classifier on the MuJoCo tasks, else the whole rollout)")
     p.add_argument("--fusion-reward", choices=get_args(switches.FusionReward), default=None,
                    help="with AdaBoost fusion, the policy's per-step rewards: weighted by alpha_t / mean alpha "
                         "(alpha, the default) or unweighted (uniform)")
@@ -582,6 +599,21 @@ def _adaboost_methods() -> list[str]:
     return [m for m, switches in methods.METHOD_SWITCHES.items() if switches.get("fusion") == "adaboost"]
 
 
+def _with_window_hint(err, task: str, method: str):
+    """`err`, or a CheckpointError that also names the method to resume with where the checkpoint reads
+    whole-rollout windows (classifier_window 0, a MuJoCo task's default before 2026-12-25) and this call
+    does not."""
+    from simile_jax import checkpoint, methods
+
+    stored, asked = err.differences.get("classifier_window", (None, None))
+    whole = method.removesuffix("-rollout-window") + "-rollout-window"
+    mujoco = task in methods.TASK_DEFAULTS and methods.TASK_DEFAULTS[task].simile_window
+    if stored != 0 or asked == 0 or whole not in methods.METHOD_SWITCHES or not mujoco:
+        return err
+    return checkpoint.CheckpointError(f"{err}. Its classifier reads whole-rollout windows, the MuJoCo default "
+                                      f"before 2026-12-25: resume it with --method {whole}", err.differences)
+
+
 def cmd_train(args) -> None:
     from simile_jax import checkpoint, envs, methods, runner, train
 
@@ -621,12 +653,15 @@ def cmd_train(args) -> None:
                              "keep checkpoints")
         session.waits = directory is not None
         with _output_folder(args, out) if not args.resume else _writable(out):
-            summary = runner.train_imitation(args.env, method, env, demos, args.seeds, out, seed=args.seed,
-                                             checkpoint_dir=directory, checkpoint_every=args.checkpoint_every or 1,
-                                             resume=args.resume, devices=mesh, max_seconds=args.max_seconds,
-                                             checkpoint_envs=args.checkpoint_envs, log=session.log,
-                                             progress_fn=session.progress, should_stop=session.should_stop,
-                                             **overrides)
+            try:
+                summary = runner.train_imitation(args.env, method, env, demos, args.seeds, out, seed=args.seed,
+                                                 checkpoint_dir=directory, checkpoint_every=args.checkpoint_every or 1,
+                                                 resume=args.resume, devices=mesh, max_seconds=args.max_seconds,
+                                                 checkpoint_envs=args.checkpoint_envs, log=session.log,
+                                                 progress_fn=session.progress, should_stop=session.should_stop,
+                                                 **overrides)
+            except checkpoint.CheckpointError as err:
+                raise _with_window_hint(err, args.env, method) from None
         if not summary.get("finished", True) and session.should_stop():
             raise Interrupted(f"stopped at iteration {summary['iterations_done']}/{summary['iterations_planned']}")
         if not summary.get("finished", True):

@@ -176,8 +176,9 @@ def test_an_empty_folder_is_a_clear_error(tmp_path):
 
 
 def test_checkpoints_of_another_run_are_refused(saved):
-    with pytest.raises(checkpoint.CheckpointError, match="another run.*num_envs: 8 there, 16 here"):
+    with pytest.raises(checkpoint.CheckpointError, match="another run.*num_envs: 8 there, 16 here") as info:
         restore(saved, dict(CONFIG, num_envs=16))
+    assert info.value.differences == {"num_envs": (8, 16)}
     with checkpoint.Checkpoints(saved) as ck, pytest.raises(checkpoint.CheckpointError, match="structure"):
         ck.restore({"params": fake_state(0)["params"]}, CONFIG)
 

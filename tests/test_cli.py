@@ -446,6 +446,21 @@ def test_expert_refuses_a_folder_holding_other_files(capsys, tmp_path):
     assert snapshot(out) == before
 
 
+def test_resuming_a_whole_rollout_window_checkpoint_names_the_method_that_resumes_it():
+    """A MuJoCo SIMILE checkpoint from before the 5-step default (classifier_window 0) refuses the default
+    reading, and the error names the method to resume it with; other mismatches keep their message."""
+    from simile_jax import checkpoint
+
+    err = checkpoint.CheckpointError("x/180 was written by another run (...)", {"classifier_window": (0, 5)})
+    hinted = str(cli._with_window_hint(err, "halfcheetah", "gail+simile"))
+    assert hinted.startswith("x/180 was written") and "resume it with --method gail+simile-rollout-window" in hinted
+    assert "--method irl+simile-rollout-window" in str(cli._with_window_hint(err, "hopper-po", "irl+simile"))
+    assert cli._with_window_hint(err, "cartpole", "gail+simile") is err  # the classic tasks' default is 0 still
+    assert cli._with_window_hint(err, "hopper", "gail+simile-order-free") is err  # no such method to name
+    other = checkpoint.CheckpointError("...", {"num_envs": (8, 16)})
+    assert cli._with_window_hint(other, "hopper", "gail+simile") is other
+
+
 def test_resume_of_a_finished_run_is_refused(capsys, demos_file, tmp_path):
     out = tmp_path / "run"
     (out / "checkpoints" / "10").mkdir(parents=True)  # the saved steps, as checkpoint.steps_in lists them

@@ -6,6 +6,7 @@ compilation cache (conftest.py); the in-process runs after it load it from there
 """
 
 import csv
+import gc
 import json
 import os
 import shlex
@@ -164,6 +165,29 @@ def test_ctrl_c_while_compiling_stops_at_once_and_overwrite_puts_the_old_run_bac
     assert (out / "evaluation.json").read_text() == '{"old": true}'
     assert not (tmp_path / ".run.replaced").exists()
     assert seconds < 30, seconds
+
+
+def test_ctrl_c_that_lands_in_a_gc_callback_is_not_lost(capsys):
+    """Python drops an exception raised in a gc callback (JAX's runs while XLA compiles): a press that lands
+    there is delivered again once the callback has returned, and counts once (seen in CI: the run went on
+    to its first chunk)."""
+    def callback(phase, info):
+        if phase == "start" and not pressed:
+            pressed.append(True)
+            signal.raise_signal(signal.SIGINT)  # runs the handler here, inside the callback
+
+    pressed, session = [], cli._Session(bar=False)
+    with pytest.raises(KeyboardInterrupt), session:
+        gc.callbacks.append(callback)
+        try:
+            gc.collect()
+            deadline = time.monotonic() + 5
+            while time.monotonic() < deadline:
+                time.sleep(0.01)
+        finally:
+            gc.callbacks.remove(callback)
+    assert pressed and session.presses == 1
+    assert "Exception ignored" not in capsys.readouterr().err
 
 
 def test_ctrl_c_that_comes_out_of_a_cpp_call_as_another_exception_still_stops_cleanly(monkeypatch, capsys,
