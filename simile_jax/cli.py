@@ -346,9 +346,10 @@ def _build_parser() -> argparse.ArgumentParser:
     p.add_argument("--num-envs", type=_positive_int, default=None, help="parallel envs per seed (task default)")
     p.add_argument("--rollout-length", type=_positive_int, default=None,
                    help="steps per env per iteration (task default)")
-    p.add_argument("--classifier-window", type=_positive_int, default=None,
-                   help="steps per window of the discriminator / reward net, a divisor of the rollout length "
-                        "(default: 5 for SIMILE's LSTM classifier on the MuJoCo tasks, else the whole rollout)")
+    p.add_argument("--classifier-window", type=_non_negative_int, default=None,
+                   help="steps per window of the discriminator / reward net, a divisor of the rollout length, 0 "
+                        "for the whole rollout (default: 5 for SIMILE's LSTM classifier on the MuJoCo tasks, "
+                        "else the whole rollout)")
     p.add_argument("--fusion-reward", choices=get_args(switches.FusionReward), default=None,
                    help="with AdaBoost fusion, the policy's per-step rewards: weighted by alpha_t / mean alpha "
                         "(alpha, the default) or unweighted (uniform)")
@@ -611,7 +612,8 @@ def _with_window_hint(err, task: str, method: str):
     if stored != 0 or asked == 0 or whole not in methods.METHOD_SWITCHES or not mujoco:
         return err
     return checkpoint.CheckpointError(f"{err}. Its classifier reads whole-rollout windows, the MuJoCo default "
-                                      f"before 2026-12-25: resume it with --method {whole}", err.differences)
+                                      f"before 2026-12-25: resume it with --classifier-window 0 (or --method "
+                                      f"{whole})", err.differences)
 
 
 def cmd_train(args) -> None:

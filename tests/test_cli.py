@@ -453,12 +453,16 @@ def test_resuming_a_whole_rollout_window_checkpoint_names_the_method_that_resume
 
     err = checkpoint.CheckpointError("x/180 was written by another run (...)", {"classifier_window": (0, 5)})
     hinted = str(cli._with_window_hint(err, "halfcheetah", "gail+simile"))
-    assert hinted.startswith("x/180 was written") and "resume it with --method gail+simile-rollout-window" in hinted
+    assert hinted.startswith("x/180 was written") and "resume it with --classifier-window 0 (or --method " \
+        "gail+simile-rollout-window)" in hinted
     assert "--method irl+simile-rollout-window" in str(cli._with_window_hint(err, "hopper-po", "irl+simile"))
     assert cli._with_window_hint(err, "cartpole", "gail+simile") is err  # the classic tasks' default is 0 still
     assert cli._with_window_hint(err, "hopper", "gail+simile-order-free") is err  # no such method to name
     other = checkpoint.CheckpointError("...", {"num_envs": (8, 16)})
     assert cli._with_window_hint(other, "hopper", "gail+simile") is other
+    args = cli._build_parser().parse_args(["train", "--env", "hopper", "--method", "gail+simile", "--demos", "d",
+                                           "--out", "o", "--classifier-window", "0"])
+    assert args.classifier_window == 0  # which config_for keeps (tests/test_methods.py)
 
 
 def test_resume_of_a_finished_run_is_refused(capsys, demos_file, tmp_path):
