@@ -199,7 +199,7 @@ def main(argv=None) -> int:
         groups: dict[str, list[Path]] = {}
         for p in runs:
             groups.setdefault(_name([p]), []).append(p)
-        runs = list(groups.values())
+        runs = [group[0] if len(group) == 1 else group for group in groups.values()]  # a lone folder: itself
     expert, random = anchors(args.demos or Path(__file__).parent / "demos" / f"{args.task}.npz")
     print(f"expert {expert:.1f}, random {random:.1f}")
     print(table([row(r, expert, random) for r in runs]))

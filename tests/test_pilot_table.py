@@ -92,8 +92,10 @@ def test_seed_folders_grouped_as_one_run(tmp_path, capsys):
     r = pilot_table.row([root / "hopper_gail", root / "hopper_gail-seed1"], expert=100.0, random=0.0)
     assert r["run"] == "hopper_gail" and r["seeds"] == 2 and r["iterations"] == 20 and r["done"]
     assert r["final"] == (50.0, 10.0) and r["entropy"] == 5.0
+    _run(root, "hopper_irl", [(10, 20.0, 2.0)], entropy=3.0, done=False)  # a folder without seed siblings
     assert pilot_table.main([str(root), "--task", "hopper", "--demos", str(demos), "--group-seeds"]) == 0
-    assert "| hopper_gail | 2 | 20 | 50 +- 10 | 0.500 |" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert "| hopper_gail | 2 | 20 | 50 +- 10 | 0.500 |" in out and "| hopper_irl | 1 | 10 (running) | 20 +- 2 |" in out
 
 
 def test_a_seed_folder_alone_keeps_its_name(tmp_path):
