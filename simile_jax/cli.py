@@ -601,13 +601,12 @@ def _adaboost_methods() -> list[str]:
 
 
 def _with_window_hint(err, task: str, method: str):
-    """`err`, or a CheckpointError that also names the method to resume with where the checkpoint reads
-    whole-rollout windows (classifier_window 0, a MuJoCo task's default before 2026-12-25) and this call
-    does not."""
+    """`err`, or a CheckpointError that also says how to resume where the checkpoint reads whole-rollout
+    windows (classifier_window 0, a MuJoCo task's default before 2026-12-25) and this call does not."""
     from simile_jax import checkpoint, methods
 
     stored, asked = err.differences.get("classifier_window", (None, None))
-    whole = method.removesuffix("-rollout-window") + "-rollout-window"
+    whole = method + "-rollout-window"
     mujoco = task in methods.TASK_DEFAULTS and methods.TASK_DEFAULTS[task].simile_window
     if stored != 0 or asked == 0 or whole not in methods.METHOD_SWITCHES or not mujoco:
         return err
