@@ -239,11 +239,12 @@ class Checkpoints:
         if config is not None:
             stored = {**{k: defaults[k] for k in config if k in defaults}, **run["config"]}
             if stored != config:
-                diff = sorted(k for k in set(config) | set(stored) if config.get(k) != stored.get(k))
-                detail = ", ".join(f"{k}: {stored.get(k)!r} there, {config.get(k)!r} here" for k in diff[:4])
+                differences = {k: (stored.get(k), config.get(k)) for k in sorted(set(config) | set(stored))
+                               if config.get(k) != stored.get(k)}
+                detail = ", ".join(f"{k}: {there!r} there, {here!r} here"
+                                   for k, (there, here) in list(differences.items())[:4])
                 raise CheckpointError(f"{where} was written by another run ({detail}); resume with the same "
-                                      f"options or choose another output folder",
-                                      {k: (stored.get(k), config.get(k)) for k in diff})
+                                      f"options or choose another output folder", differences)
         expected = {k: (v.shape, v.dtype) for k, v in jax.eval_shape(_payload, state_like).items()}
         if run["state"] != _describe(state_like) or {k: (v.shape, v.dtype) for k, v in saved.items()} != expected:
             raise CheckpointError(f"{where} holds a training state of another structure than this run's")

@@ -607,8 +607,8 @@ def _with_window_hint(err, task: str, method: str):
 
     stored, asked = err.differences.get("classifier_window", (None, None))
     whole = method + "-rollout-window"
-    mujoco = task in methods.TASK_DEFAULTS and methods.TASK_DEFAULTS[task].simile_window
-    if stored != 0 or asked == 0 or whole not in methods.METHOD_SWITCHES or not mujoco:
+    task_window = methods.TASK_DEFAULTS[task].simile_window if task in methods.TASK_DEFAULTS else 0
+    if stored != 0 or asked == 0 or whole not in methods.METHOD_SWITCHES or not task_window:
         return err
     return checkpoint.CheckpointError(f"{err}. Its classifier reads whole-rollout windows, the MuJoCo default "
                                       f"before 2026-12-25: resume it with --classifier-window 0 (or --method "

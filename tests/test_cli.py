@@ -446,9 +446,10 @@ def test_expert_refuses_a_folder_holding_other_files(capsys, tmp_path):
     assert snapshot(out) == before
 
 
-def test_resuming_a_whole_rollout_window_checkpoint_names_the_method_that_resumes_it():
+def test_resuming_a_whole_rollout_window_checkpoint_says_how_to_resume_it():
     """A MuJoCo SIMILE checkpoint from before the 5-step default (classifier_window 0) refuses the default
-    reading, and the error names the method to resume it with; other mismatches keep their message."""
+    reading, and the error names the option and the method that resume it; other mismatches keep their
+    message."""
     from simile_jax import checkpoint
 
     err = checkpoint.CheckpointError("x/180 was written by another run (...)", {"classifier_window": (0, 5)})
