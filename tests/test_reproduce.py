@@ -21,6 +21,7 @@ def test_shipped_grid_sections_load(section):
         assert grid.seeds["cartpole"] == 5 and grid.seeds["hopper"] == 3
         assert set(grid.methods) == {"bc", "irl", "irl+simile", "gail", "gail+simile"}
         assert grid.fisher_fraction == {t: 0.1 for t in ("ant", "halfcheetah", "hopper", "humanoid", "walker2d")}
+        assert grid.num_envs == {t: 1024 for t in ("ant", "halfcheetah", "hopper", "humanoid", "walker2d")}
 
 
 @pytest.mark.parametrize("text, message", [
