@@ -1,6 +1,9 @@
 """The reading pilot's table (issue 38): one row per run folder of `simile-jax train`.
 
     python experiments/pilot_table.py experiments/results/pilot_cpu --task halfcheetah [--plot curves.png]
+    python experiments/pilot_table.py experiments/results/pilot_gpu experiments/results/pilot_cpu --task hopper
+
+Several folders make one table, each run named `FOLDER/RUN` (FOLDER: the folder's own name).
 
 Per run: its seeds, the iterations done, the final evaluation (mean over seeds, +- std over the
 episodes of one seed or over the seeds' means of several, and normalised by the demonstrations' expert
@@ -40,9 +43,11 @@ def _folders(run) -> list[Path]:
     return list(run) if isinstance(run, (list, tuple)) else [run]
 
 
-def _name(run) -> str:
-    """A folder's own name; a group of seed folders' name without its `-seedN`."""
-    return run.name if isinstance(run, Path) else SEED_SUFFIX.sub("", run[0].name)
+def _name(run, with_root: bool = False) -> str:
+    """A folder's own name; a group of seed folders' name without its `-seedN`; `ROOT/NAME` with its root's."""
+    first = _folders(run)[0]
+    name = first.name if isinstance(run, Path) else SEED_SUFFIX.sub("", first.name)
+    return f"{first.parent.name}/{name}" if with_root else name
 
 
 def _curve(run) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
@@ -121,22 +126,22 @@ def classifier_blocks(run, blocks=BLOCKS) -> list[tuple[tuple[int, int], dict[st
     return out
 
 
-def classifier_table(runs: list) -> str:
+def classifier_table(runs: list, with_root: bool = False) -> str:
     lines = ["| run | iterations | " + " | ".join(label for _, label in CLASSIFIER_COLUMNS) + " |",
              "|---|---|" + "---|" * len(CLASSIFIER_COLUMNS)]
     for run in runs:
         for (first, last), means in classifier_blocks(run):
             cells = [f"{means[name]:.3f}" if name in means else "-" for name, _ in CLASSIFIER_COLUMNS]
-            lines.append(f"| {_name(run)} | {first}-{last} | " + " | ".join(cells) + " |")
+            lines.append(f"| {_name(run, with_root)} | {first}-{last} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 
-def row(run, expert: float, random: float) -> dict:
+def row(run, expert: float, random: float, with_root: bool = False) -> dict:
     its, mean, std, seeds = _curve(run)
     norm = (mean - random) / (expert - random)
     reached = its[norm >= 0.9]
     done = all((f / "evaluation.json").exists() for f in _folders(run))
-    return {"run": _name(run), "seeds": seeds, "done": done, "iterations": int(its[-1]),
+    return {"run": _name(run, with_root), "seeds": seeds, "done": done, "iterations": int(its[-1]),
             "final": (float(mean[-1]), float(std[-1])), "final_normalized": float(norm[-1]),
             "last3_normalized": float(norm[-3:].mean()), "best_normalized": float(norm.max()),
             "iterations_to_90": int(reached[0]) if len(reached) else -1,
@@ -163,7 +168,7 @@ def table(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
-def plot(runs: list, expert: float, random: float, path: Path) -> None:
+def plot(runs: list, expert: float, random: float, path: Path, with_root: bool = False) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -172,7 +177,7 @@ def plot(runs: list, expert: float, random: float, path: Path) -> None:
     fig, ax = plt.subplots(figsize=(7, 4.5))
     for run in runs:
         its, mean, _, _ = _curve(run)
-        ax.plot(its, (mean - random) / (expert - random), marker="o", ms=3, label=_name(run))
+        ax.plot(its, (mean - random) / (expert - random), marker="o", ms=3, label=_name(run, with_root))
     ax.axhline(1.0, color="k", lw=0.8, ls="--", label="expert")
     ax.axhline(0.0, color="grey", lw=0.8, ls=":", label="random")
     ax.set_xlabel("iteration")
@@ -184,7 +189,7 @@ def plot(runs: list, expert: float, random: float, path: Path) -> None:
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("root", type=Path, help="folder of run folders")
+    parser.add_argument("roots", type=Path, nargs="+", metavar="root", help="folder(s) of run folders")
     parser.add_argument("--task", required=True, help="only runs of this task (folder names TASK_METHOD)")
     parser.add_argument("--demos", type=Path, help="the runs' demonstrations (default: experiments/demos/TASK.npz)")
     parser.add_argument("--plot", type=Path, help="write the normalised curves to this PNG")
@@ -193,21 +198,25 @@ def main(argv=None) -> int:
     parser.add_argument("--group-seeds", action="store_true",
                         help="folders NAME, NAME-seed1, NAME-seed2, ... (one seed each) are one run's seeds")
     args = parser.parse_args(argv)
-    runs = sorted(p for p in args.root.iterdir()
-                  if p.is_dir() and p.name.startswith(args.task + "_") and (p / "eval_curve.csv").exists())
-    if args.group_seeds:
-        groups: dict[str, list[Path]] = {}
-        for p in runs:
-            groups.setdefault(_name([p]), []).append(p)
-        runs = [group[0] if len(group) == 1 else group for group in groups.values()]  # a lone folder: itself
+    runs = []
+    for root in args.roots:
+        found = sorted(p for p in root.iterdir()
+                       if p.is_dir() and p.name.startswith(args.task + "_") and (p / "eval_curve.csv").exists())
+        if args.group_seeds:
+            groups: dict[str, list[Path]] = {}
+            for p in found:
+                groups.setdefault(_name([p]), []).append(p)
+            found = [group[0] if len(group) == 1 else group for group in groups.values()]  # a lone folder: itself
+        runs += found
+    with_root = len(args.roots) > 1
     expert, random = anchors(args.demos or Path(__file__).parent / "demos" / f"{args.task}.npz")
     print(f"expert {expert:.1f}, random {random:.1f}")
-    print(table([row(r, expert, random) for r in runs]))
+    print(table([row(r, expert, random, with_root) for r in runs]))
     if args.classifier:
         print()
-        print(classifier_table(runs))
+        print(classifier_table(runs, with_root))
     if args.plot:
-        plot(runs, expert, random, args.plot)
+        plot(runs, expert, random, args.plot, with_root)
     return 0
 
 

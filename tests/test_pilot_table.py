@@ -101,3 +101,15 @@ def test_seed_folders_grouped_as_one_run(tmp_path, capsys):
 def test_a_seed_folder_alone_keeps_its_name(tmp_path):
     run = _run(tmp_path, "hopper_gail-seed1", [(10, 10.0, 1.0)], entropy=4.0, done=True)
     assert pilot_table.row(run, expert=100.0, random=0.0)["run"] == "hopper_gail-seed1"
+
+
+def test_several_folders_make_one_table_naming_each_runs_folder(tmp_path, capsys):
+    demos = _demos(tmp_path / "demos.npz", expert=100.0, random=0.0)
+    for root, value in (("pilot_gpu", 30.0), ("pilot_cpu", 70.0)):
+        (tmp_path / root).mkdir()
+        _run(tmp_path / root, "hopper_gail", [(10, value, 1.0)], entropy=4.0, done=True)
+    args = [str(tmp_path / "pilot_gpu"), str(tmp_path / "pilot_cpu"), "--task", "hopper", "--demos", str(demos)]
+    assert pilot_table.main(args + ["--classifier"]) == 0
+    out = capsys.readouterr().out
+    assert "| pilot_gpu/hopper_gail | 1 | 10 | 30 +- 1 | 0.300 |" in out
+    assert "| pilot_cpu/hopper_gail | 1 | 10 | 70 +- 1 | 0.700 |" in out
