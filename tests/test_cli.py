@@ -347,6 +347,19 @@ def test_eval_in_gymnasium_of_the_shipped_cartpole_expert(capsys):
     assert result["env"] == "gymnasium:CartPole-v1" and result["return_mean"] == 200.0
 
 
+def test_evaluate_in_gymnasium_configures_the_env_before_its_first_reset():
+    from simile_jax import assets
+    from simile_jax.envs import gym_native
+
+    policy, params, stats, meta = policy_io.load_policy(assets.expert_path("cartpole"))
+    run = lambda configure: gym_native.evaluate_in_gymnasium(policy, params, stats, meta, "CartPole-v1", 2, 0,
+                                                             max_steps=200, deterministic=True, configure=configure)
+    seen = []
+    assert run(seen.append).tolist() == [200.0, 200.0] and len(seen) == 1
+    no_push = lambda env: setattr(env.unwrapped, "force_mag", 0.0)  # the expert cannot balance the pole
+    assert run(no_push).max() < 100
+
+
 @pytest.fixture
 def hopper_policy_dir(tmp_path):
     """A random MLP policy of hopper's sizes (11 observations, 3 continuous actions)."""

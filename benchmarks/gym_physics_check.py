@@ -1,0 +1,84 @@
+"""Why a shipped MuJoCo expert scores differently in gymnasium's own env: the same policy in the env as
+gymnasium ships it and with its MuJoCo solver options set to ours.
+
+    python benchmarks/gym_physics_check.py --out benchmarks/results/gym_physics_check_cpu.json
+
+Our MuJoCo tasks are Brax's: the same XML models as gymnasium's v4 envs, stepped with the Euler
+integrator and 4 constraint-solver iterations (`simile_jax.envs.mujoco_c.c_model`), where gymnasium's
+Hopper and Walker2d integrate with RK4 and 100 iterations. Walker2d-v5 also changed the model: its
+right foot's friction is 1.9, as the left one's (0.9 in v4 and in ours). Each row: one expert
+(`simile_jax/assets/experts/TASK`, sampled actions, as `simile-jax eval`) in one gymnasium env, as
+shipped or with `integrator` and `iterations` copied from our model (`"solver": "ours"`), over
+`--episodes` episodes from seeds 0, 1, ...; and the foot frictions of each model (`gym_id`
+null: ours).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+import mujoco  # noqa: E402
+
+from benchmarks.common import write_results  # noqa: E402
+from simile_jax import policy_io  # noqa: E402
+from simile_jax.envs import gym_native, mujoco_c  # noqa: E402
+
+GYM_IDS = {"hopper": ["Hopper-v5"], "walker2d": ["Walker2d-v5", "Walker2d-v4"]}
+SOLVER_FIELDS = ("integrator", "iterations")
+
+
+def _foot_frictions(model) -> dict[str, float]:
+    names = (mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, i) for i in range(model.ngeom))
+    return {n: float(model.geom_friction[i, 0]) for i, n in enumerate(names) if n and "foot" in n}
+
+
+def check(task: str, gym_id: str, episodes: int) -> list[dict]:
+    policy, params, stats, meta = policy_io.load_policy(f"simile_jax/assets/experts/{task}", task)
+    our_model = mujoco_c.make_task(task).physics.model
+    rows = []
+    for solver in ("gymnasium", "ours"):
+        seen = {}
+
+        def configure(env, solver=solver, seen=seen):
+            opt = env.unwrapped.model.opt
+            if solver == "ours":
+                for field in SOLVER_FIELDS:
+                    setattr(opt, field, getattr(our_model.opt, field))
+            seen.update({f: int(getattr(opt, f)) for f in SOLVER_FIELDS},
+                        foot_friction=_foot_frictions(env.unwrapped.model))
+
+        start = time.time()
+        returns = gym_native.evaluate_in_gymnasium(policy, params, stats, meta, gym_id, episodes, 0,
+                                                   configure=configure)
+        rows.append({"task": task, "gym_id": gym_id, "solver": solver, **seen, "episodes": episodes,
+                     "return_mean": float(returns.mean()), "return_std": float(returns.std()),
+                     "seconds": time.time() - start})
+        print(rows[-1], flush=True)
+    return rows
+
+
+def ours(task: str) -> dict:
+    """Our model's solver options and foot frictions (the C backend's model, MJX's twin)."""
+    model = mujoco_c.make_task(task).physics.model
+    return {"task": task, "gym_id": None, "solver": "ours", **{f: int(getattr(model.opt, f)) for f in SOLVER_FIELDS},
+            "foot_friction": _foot_frictions(model)}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--tasks", nargs="+", default=list(GYM_IDS), choices=list(GYM_IDS))
+    parser.add_argument("--episodes", type=int, default=50)
+    parser.add_argument("--out", default="benchmarks/results/gym_physics_check_cpu.json")
+    args = parser.parse_args()
+    rows = [r for task in args.tasks for r in [ours(task)] + [row for gym_id in GYM_IDS[task]
+                                                              for row in check(task, gym_id, args.episodes)]]
+    print(write_results(args.out, rows))
+
+
+if __name__ == "__main__":
+    main()
