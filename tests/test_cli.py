@@ -355,8 +355,8 @@ def test_evaluate_in_gymnasium_configures_the_env_before_its_first_reset():
     run = lambda configure: gym_native.evaluate_in_gymnasium(policy, params, stats, meta, "CartPole-v1", 2, 0,
                                                              max_steps=200, deterministic=True, configure=configure)
     seen = []
-    assert run(seen.append).tolist() == [200.0, 200.0] and len(seen) == 1
-    no_push = lambda env: setattr(env.unwrapped, "force_mag", 0.0)  # the expert cannot balance the pole
+    assert run(lambda env: seen.append(env) or env).tolist() == [200.0, 200.0] and len(seen) == 1
+    no_push = lambda env: setattr(env.unwrapped, "force_mag", 0.0) or env  # the expert cannot balance the pole
     assert run(no_push).max() < 100
 
 

@@ -142,7 +142,8 @@ def evaluate_in_gymnasium(policy, params, obs_stats, meta: dict, env_id: str, ep
     """True returns of the policy in gymnasium's own environment `env_id` (numpy loop); `meta` is the
     policy's policy.json (its observation and action sizes must match the env's spaces). `gym_kwargs`
     go to `gymnasium.make`; `configure(env)`, if given, is called with the made env before its first
-    reset (e.g. to change a MuJoCo env's `env.unwrapped.model.opt`). ValueError (one line) if gymnasium
+    reset and returns the env to evaluate in: the same one (e.g. its `env.unwrapped.model.opt` changed)
+    or a wrapper of it. ValueError (one line) if gymnasium
     cannot make the env, or its spaces are not the policy's."""
     import gymnasium
     import jax
@@ -170,7 +171,7 @@ def evaluate_in_gymnasium(policy, params, obs_stats, meta: dict, env_id: str, ep
     for w in held:
         warnings.showwarning(w.message, w.category, w.filename, w.lineno)
     if configure is not None:
-        configure(genv)
+        genv = configure(genv)
     obs_size, action_size, discrete = meta["observation_size"], meta["action_size"], policy.distribution.discrete
     space = genv.action_space
     if discrete:
