@@ -175,9 +175,12 @@ def plot(runs: list, expert: float, random: float, path: Path, with_root: bool =
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(7, 4.5))
-    for run in runs:
+    roots = list(dict.fromkeys(_folders(run)[0].parent for run in runs))  # a line style per folder
+    colors = plt.cm.tab20.colors if len(runs) > 10 else plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for i, run in enumerate(runs):
         its, mean, _, _ = _curve(run)
-        ax.plot(its, (mean - random) / (expert - random), marker="o", ms=3, label=_name(run, with_root))
+        ax.plot(its, (mean - random) / (expert - random), marker="o", ms=3, label=_name(run, with_root),
+                color=colors[i % len(colors)], ls=("-", "--", ":", "-.")[roots.index(_folders(run)[0].parent) % 4])
     ax.axhline(1.0, color="k", lw=0.8, ls="--", label="expert")
     ax.axhline(0.0, color="grey", lw=0.8, ls=":", label="random")
     ax.set_xlabel("iteration")
