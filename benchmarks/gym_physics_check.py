@@ -67,9 +67,8 @@ class EpisodeLengths(gymnasium.Wrapper):
         return self.env.step(action)
 
 
-def check(task: str, gym_id: str, episodes: int) -> list[dict]:
+def check(task: str, gym_id: str, episodes: int, our_model) -> list[dict]:
     policy, params, stats, meta = policy_io.load_policy(f"simile_jax/assets/experts/{task}", task)
-    our_model = mujoco_c.make_task(task).physics.model
     rows = []
     for solver, height in (("gymnasium", "gymnasium"), ("ours", "gymnasium"), ("ours", "brax")):
         seen = {}
@@ -95,9 +94,8 @@ def check(task: str, gym_id: str, episodes: int) -> list[dict]:
     return rows
 
 
-def ours(task: str) -> dict:
-    """Our model's solver options and foot frictions (the C backend's model, MJX's twin)."""
-    model = mujoco_c.make_task(task).physics.model
+def ours(task: str, model) -> dict:
+    """Our model's solver options and foot frictions (`model`: the C backend's, MJX's twin)."""
     return {"task": task, "gym_id": None, "solver": "ours", **{f: int(getattr(model.opt, f)) for f in SOLVER_FIELDS},
             "foot_friction": _foot_frictions(model)}
 
@@ -108,8 +106,11 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=50)
     parser.add_argument("--out", default="benchmarks/results/gym_physics_check_cpu.json")
     args = parser.parse_args()
-    rows = [r for task in args.tasks for r in [ours(task)] + [row for gym_id in GYM_IDS[task]
-                                                              for row in check(task, gym_id, args.episodes)]]
+    rows = []
+    for task in args.tasks:
+        model = mujoco_c.make_task(task).physics.model
+        rows.append(ours(task, model))
+        rows += [row for gym_id in GYM_IDS[task] for row in check(task, gym_id, args.episodes, model)]
     print(write_results(args.out, rows))
 
 
