@@ -389,6 +389,9 @@ def _build_parser() -> argparse.ArgumentParser:
                    help="stop when this many seconds have passed (a run stops after its current evaluation block, "
                         f"checkpointed) and exit with status {EXIT_UNFINISHED}; the same command goes on from there")
     _checkpoint_envs_option(p)
+    p.add_argument("--backend", default=None, help="physics of the grid's MuJoCo tasks: mjx (the default) or mujoco "
+                                                   "(MuJoCo's C library on the host; faster on the CPU; one device); "
+                                                   "classic tasks have none")
 
     p = command("report", "markdown report with figures of a `reproduce` results folder")
     p.add_argument("results", help="results folder of `simile-jax reproduce`")
@@ -743,7 +746,7 @@ def cmd_reproduce(args) -> None:
                      f"{', '.join(grid.methods)}")
     runs = reproduce.reproduce(grid, Path(args.out), Path(args.demos_dir) if args.demos_dir else None, args.seed,
                                max_seconds=args.max_seconds, checkpoint_envs=args.checkpoint_envs,
-                               log=args.session.log)
+                               backend=args.backend, log=args.session.log)
     print(f"{len(runs)} runs finished in {args.out} (index.json, results.csv); "
           f"`simile-jax report {args.out}` writes the report")
 

@@ -244,17 +244,30 @@ def _write_index(root: Path, runs: list[dict]) -> None:
 OutOfTime = runner.OutOfTime
 
 
-def _run_request(grid: Grid, task: str, seed: int, demos_file: Path) -> dict:
+def _task_backend(task: str, backend: str | None) -> str | None:
+    """The physics backend a MuJoCo task runs with (`envs.DEFAULT_BACKEND` for None); None for a classic task."""
+    if _family(task) == "classic":
+        return None
+    return envs.DEFAULT_BACKEND if backend is None else backend
+
+
+def _run_request(grid: Grid, task: str, seed: int, demos_file: Path, backend: str | None = None) -> dict:
     """What the index records of a run, for a later call to compare with what it asks for."""
     overrides = {key: getattr(grid, key)[task] for key in OVERRIDES if task in getattr(grid, key)}
-    return {"seeds": grid.seeds[task], "seed": seed, "demos_sha256": checkpoint.file_sha256(demos_file),
-            "overrides": overrides}
+    request = {"seeds": grid.seeds[task], "seed": seed, "demos_sha256": checkpoint.file_sha256(demos_file),
+               "overrides": overrides}
+    if _family(task) != "classic":
+        request["backend"] = _task_backend(task, backend)
+    return request
 
 
 def _check_finished(run: dict, root: Path, request: dict) -> None:
     """ValueError if a run finished in `root` differs from what this call asks for (its seeds, seed,
     demonstrations or the grid's overrides), so that it is not silently kept in place of the asked one.
     Index entries from before the seed and overrides were recorded are compared on what they hold."""
+    run = dict(run)
+    if "backend" in request:  # a MuJoCo run indexed before the backend was recorded ran on the default
+        run.setdefault("backend", envs.DEFAULT_BACKEND)
     differ = [f"{key} {run[key]!r} there, {request[key]!r} asked" for key in request
               if key in run and run[key] != request[key]]
     if differ:
@@ -263,7 +276,8 @@ def _check_finished(run: dict, root: Path, request: dict) -> None:
 
 
 def reproduce(grid: Grid, root: Path, demos_dir: Path | None = None, seed: int = 0, log=print,
-              max_seconds: float | None = None, checkpoint_envs: bool = True) -> list[dict]:
+              max_seconds: float | None = None, checkpoint_envs: bool = True,
+              backend: str | None = None) -> list[dict]:
     """Runs every (task, method) of `grid` not yet finished in `root`; returns the index's runs.
 
     `max_seconds`: a budget for this call. A GAIL or IRL run still going when it is spent stops after
@@ -271,7 +285,12 @@ def reproduce(grid: Grid, root: Path, demos_dir: Path | None = None, seed: int =
     BC runs, one program each, are not cut. Raises `OutOfTime` naming where it stopped.
     `checkpoint_envs=False`: checkpoints without the env states (`runner.run_training`), small enough
     to move between machines; a run must go on with the setting it started with.
+    `backend`: the physics of the MuJoCo tasks (`envs.make`; None: `envs.DEFAULT_BACKEND`); classic tasks
+    have none and ignore it. The index records it, and a run finished or checkpointed with another is
+    refused, not mixed.
     """
+    if backend is not None and backend not in envs.BACKENDS:
+        raise ValueError(f"unknown backend {backend!r}; valid backends: {', '.join(envs.BACKENDS)}")
     if max_seconds is not None and not max_seconds > 0:
         raise ValueError(f"max_seconds must be > 0, got {max_seconds}")
     deadline = None if max_seconds is None else time.time() + max_seconds
@@ -279,7 +298,7 @@ def reproduce(grid: Grid, root: Path, demos_dir: Path | None = None, seed: int =
     if root.exists() and not root.is_dir():
         raise FileExistsError(f"results folder {root} is a file, not a folder; choose another --out")
     demos_files = {t: _demos_file(t, demos_dir) for t in grid.tasks}  # fail before any run starts
-    requests = {t: _run_request(grid, t, seed, demos_files[t]) for t in grid.tasks}
+    requests = {t: _run_request(grid, t, seed, demos_files[t], backend) for t in grid.tasks}
     runs = _open_results(root)
     done = {(r["task"], r["method"]) for r in runs}
     for r in runs:  # a finished run is skipped only if it is the run this call asks for
@@ -289,7 +308,7 @@ def reproduce(grid: Grid, root: Path, demos_dir: Path | None = None, seed: int =
         todo = [m for m in grid.methods if (task, m) not in done]
         if not todo:
             continue
-        env = envs.make(task)
+        env = envs.make(task, backend=_task_backend(task, backend))
         demos = data.load_demos(demos_files[task], task=env)
         for method in todo:
             if deadline is not None and time.time() >= deadline:

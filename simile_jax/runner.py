@@ -370,7 +370,8 @@ def train_imitation(task: str, method: str, env, demos, seeds: int, out: Path | 
                **outputs.backend_entry(env)}
     if shifts:
         summary["shifted"] = shifted.evaluate_shifted(task, config, state, shifts, seed=seed, log=log,
-                                                      expert_dir=demos.metadata.get("expert_dir"))
+                                                      expert_dir=demos.metadata.get("expert_dir"),
+                                                      backend=envs.backend_of(env))
     if out is not None:
         outputs.plot_curve(out, metrics, f"{method} on {task}", config.expert_score, config.random_score)
         outputs.save_final_policies(out, state.policy_params, state.obs_stats, task=task, env=env,

@@ -9,7 +9,7 @@ import time
 import numpy as np
 import pytest
 
-from simile_jax import checkpoint, cli, configs, policy_io, reproduce, runner
+from simile_jax import assets, checkpoint, cli, configs, policy_io, reproduce, runner
 from simile_jax import report as report_mod
 
 
@@ -286,3 +286,37 @@ def test_a_run_resumed_after_it_finished_times_no_iteration():
     assert runner._steady_seconds_per_iteration([9.0, 2.0, 4.0], config) == pytest.approx(3.0 / config.eval_every)
     summary = {"convergence": {"iterations_to_90": [10, -1]}, "seconds_per_iteration": None}
     assert "| cartpole | gail | 10 (1/2) | - |" in report_mod.efficiency_table({("cartpole", "gail"): summary})
+
+
+def test_backend_reaches_the_mujoco_tasks_and_a_run_of_another_backend_is_refused(tmp_path, monkeypatch):
+    """`reproduce --backend mujoco`: the MuJoCo task's env (and its shifted evaluations) get the C
+    library, the classic task none; the index records it; a finished MuJoCo run of another backend,
+    or one indexed before the backend was recorded (the default, mjx), is refused, not kept."""
+    from simile_jax import envs
+
+    seen = {}
+
+    def fake_train(task, method, env, demos, seeds, out, **kw):
+        seen[task] = envs.backend_of(env)
+        return {"task": task, "method": method, "seeds": seeds, "final_return": {"mean": 1.0, "std": 0.0},
+                "wall_seconds": 1.0}
+
+    monkeypatch.setattr(runner, "train_imitation", fake_train)
+    path = tmp_path / "grid.toml"
+    path.write_text("[g]\ntasks = ['cartpole', 'hopper']\nmethods = ['gail']\nseeds = { classic = 1, mjx = 1 }\n")
+    grid = reproduce.load_grid(path, "g")
+    root = tmp_path / "results"
+    assert cli.main(["reproduce", "--grid", str(path), "--section", "g", "--out", str(root),
+                     "--backend", "mujoco"]) == 0
+    assert seen == {"cartpole": None, "hopper": "mujoco"}
+    index = {r["task"]: r for r in json.loads((root / "index.json").read_text())["runs"]}
+    assert index["hopper"]["backend"] == "mujoco" and "backend" not in index["cartpole"]
+    with pytest.raises(ValueError, match="backend 'mujoco' there, 'mjx' asked"):
+        reproduce.reproduce(grid, root, log=lambda _: None)
+    old = {k: v for k, v in index["hopper"].items() if k != "backend"}  # an entry of before 2026-12-25
+    reproduce._check_finished(old, root, reproduce._run_request(grid, "hopper", 0, assets.demos_path("hopper")))
+    with pytest.raises(ValueError, match="backend 'mjx' there, 'mujoco' asked"):
+        reproduce._check_finished(old, root, reproduce._run_request(grid, "hopper", 0, assets.demos_path("hopper"),
+                                                                    "mujoco"))
+    with pytest.raises(ValueError, match="unknown backend 'c'"):
+        reproduce.reproduce(grid, tmp_path / "other", backend="c")
