@@ -4,7 +4,9 @@
 
 Each FOLDER is a results folder of `simile-jax reproduce` (its index.json); a (task, method) found in
 several comes from the first that has it. Without folders, DEFAULT_FOLDERS: the GPU grid first
-(issue 39, once it lands), then the classic Table 1 and the BC reruns against today's demonstrations.
+(issue 39), then its cells run on the CPU's MuJoCo C library, the classic Table 1 and the BC reruns
+against today's demonstrations. A run still going (its `TASK/METHOD/metrics.csv` written, not yet
+in the index) shows as "running" with the iterations it has done.
 The `[mjx_cpu]` rows (a CPU budget, not the protocol) are left out on purpose.
 
 A cell: our normalised score ((score - random) / (expert - random), with our expert's and random
@@ -15,6 +17,7 @@ device of the run. BC cells add the mean-action score (the policy's mean action 
 
 from __future__ import annotations
 
+import csv
 import json
 import sys
 from pathlib import Path
@@ -22,18 +25,21 @@ from pathlib import Path
 from simile_jax import report
 
 RESULTS = Path(__file__).resolve().parent / "results"
-DEFAULT_FOLDERS = ("table1_gpu", "table1", "table1_bc_cpu_new_experts", "table1_walker2d_bc_cpu")
+DEFAULT_FOLDERS = ("table1_gpu", "table1_cpu_mujoco", "table1", "table1_bc_cpu_new_experts", "table1_walker2d_bc_cpu")
 TASKS = ("cartpole", "acrobot", "mountaincar", "hopper", "walker2d", "halfcheetah", "ant", "humanoid")
 METHODS = ("bc", "irl", "irl+simile", "gail", "gail+simile")
 
 
 def device_name(summary: dict) -> str:
-    """'CPU', or the GPU's model ('H100', 'H200') from the run's recorded environment."""
+    """'CPU', or the GPU's model ('H100', 'H200') from the run's recorded environment; ', MuJoCo C'
+    added for a run on MuJoCo's C library (`--backend mujoco`)."""
     device = summary.get("environment", {}).get("device", "?")
     if device.startswith("cpu"):
-        return "CPU"
-    name = device.split(":", 1)[-1].replace("NVIDIA", "").split()
-    return name[0] if name else device
+        name = "CPU"
+    else:
+        words = device.split(":", 1)[-1].replace("NVIDIA", "").split()
+        name = words[0] if words else device
+    return name + (", MuJoCo C" if summary.get("backend") == "mujoco" else "")
 
 
 def mean_action_scores(folder: Path, results) -> dict[tuple[str, str], list[float]]:
@@ -68,9 +74,28 @@ def collect(folders: list[Path]) -> dict[tuple[str, str], tuple[dict, str]]:
     return found
 
 
-def cell(task: str, method: str, found) -> str:
+def running(folders: list[Path], found) -> dict[tuple[str, str], tuple[int, str]]:
+    """`{(task, method): (iterations done, folder name)}` of the runs not in `found` whose
+    `TASK/METHOD/metrics.csv` (one row per seed and iteration) some folder holds, the first winning."""
+    going = {}
+    for folder in folders:
+        for path in sorted(folder.glob("*/*/metrics.csv")):
+            key = (path.parent.parent.name, path.parent.name)
+            if key in found or key in going:
+                continue
+            with path.open() as f:
+                iterations = [int(row["iteration"]) for row in csv.DictReader(f)]
+            if iterations:
+                going[key] = (max(iterations), folder.name)
+    return going
+
+
+def cell(task: str, method: str, found, going=None) -> str:
     paper = report.paper_normalized(task, method)
     paper_s = f"paper {paper:.3f}" if paper is not None else "paper n/a"
+    if (task, method) in (going or {}):
+        iterations, folder = going[(task, method)]
+        return f"running, {iterations} iterations so far; {paper_s}; `{folder}`"
     if (task, method) not in found:
         return f"not run; {paper_s}"
     summary, folder = found[(task, method)]
@@ -83,10 +108,11 @@ def cell(task: str, method: str, found) -> str:
     return f"{ours}; {paper_s}; `{folder}`, {device_name(summary)}, {len(values)} seeds"
 
 
-def table(found) -> str:
+def table(found, going=None) -> str:
+    """The markdown table; `going`: `running`'s runs, shown where `found` has none."""
     lines = ["| task | " + " | ".join(METHODS) + " |", "|---|" + "---|" * len(METHODS)]
     for task in TASKS:
-        lines.append(f"| {task} | " + " | ".join(cell(task, m, found) for m in METHODS) + " |")
+        lines.append(f"| {task} | " + " | ".join(cell(task, m, found, going) for m in METHODS) + " |")
     return "\n".join(lines)
 
 
@@ -95,7 +121,8 @@ def main(argv: list[str]) -> None:
         folders = [Path(a) for a in argv]
     else:
         folders = [RESULTS / name for name in DEFAULT_FOLDERS if (RESULTS / name / "index.json").exists()]
-    print(table(collect(folders)))
+    found = collect(folders)
+    print(table(found, running(folders, found)))
 
 
 if __name__ == "__main__":

@@ -27,6 +27,7 @@ def test_device_names():
     assert opening_table.device_name({"environment": {"device": "cpu:cpu"}}) == "CPU"
     assert opening_table.device_name({"environment": {"device": "gpu:NVIDIA H100 80GB HBM3"}}) == "H100"
     assert opening_table.device_name({"environment": {"device": "gpu:NVIDIA H200"}}) == "H200"
+    assert opening_table.device_name({"environment": {"device": "cpu:cpu"}, "backend": "mujoco"}) == "CPU, MuJoCo C"
 
 
 def test_paper_normalized_by_hand():
@@ -49,3 +50,18 @@ def test_first_folder_wins_and_missing_cells_say_so(tmp_path):
     assert "**0.600** +- 0.248; paper 0.997; `grid`, H200, 3 seeds" in text
     assert "| cartpole | not run; paper 0.874 |" in text
     assert text.count("\n") == 9  # header, rule, 8 tasks
+
+
+def test_a_run_still_going_shows_its_iterations(tmp_path):
+    """A run with metrics.csv rows but no index entry is "running"; a finished run elsewhere wins."""
+    gpu = _folder(tmp_path / "grid", [("hopper", "irl", [0.5, 0.5], "gpu:NVIDIA H100")])
+    cpu = _folder(tmp_path / "cpu", [])
+    for task, method in (("hopper", "gail"), ("hopper", "irl")):
+        (cpu / task / method).mkdir(parents=True)
+        (cpu / task / method / "metrics.csv").write_text("seed,iteration,loss\n0,25,1\n1,25,1\n0,50,1\n1,50,1\n")
+    found = opening_table.collect([gpu, cpu])
+    going = opening_table.running([gpu, cpu], found)
+    assert going == {("hopper", "gail"): (50, "cpu")}
+    text = opening_table.table(found, going)
+    assert "running, 50 iterations so far; paper 0.997; `cpu` |" in text
+    assert "`grid`, H100, 2 seeds" in text
