@@ -129,7 +129,8 @@ N)  # issue 39: the grid's batch: what a training iteration of 3 seeds vmapped c
         --fisher-fraction 0.1 --out "$OUT/train_hopper_3seeds.json"
     ;;
 R)  # issue 39: one (task, method) of the MuJoCo grid ([full] of experiments/table1.toml, 3 seeds vmapped
-    # in one program): bash gpu_batch.sh R TASK METHOD [SECONDS] (default hopper gail+simile 450).
+    # in one program): bash gpu_batch.sh R TASK "METHOD ..." [SECONDS] (default hopper gail+simile 450),
+    # the methods one after another in one process (no second start-up).
     # Stops after the evaluation block that passes SECONDS, checkpointed under /tmp/grid without the
     # env states (--checkpoint-without-envs: the MJX env states are 56 MiB at hopper's 3 x 4,096 envs,
     # too large for $OUT; a step without them is 2.5 MiB, benchmarks/results/env_state_size_cpu.json).
@@ -142,22 +143,26 @@ R)  # issue 39: one (task, method) of the MuJoCo grid ([full] of experiments/tab
     # on the same warm machine the same command goes on from /tmp/grid. Humanoid's demonstrations
     # (194 MB) are not in the repo: make experiments/demos/humanoid.npz there first
     # (experiments/demos/README.md).
-    task=${2:-hopper}; method=${3:-gail+simile}; seconds=${4:-450}
+    task=${2:-hopper}; methods=${3:-gail+simile}; seconds=${4:-450}  # METHOD may be several: "gail gail+simile"
     if [ ! -d /tmp/grid ] && [ -f experiments/results/table1_gpu/index.json ]; then
         cp -r experiments/results/table1_gpu /tmp/grid
         for f in "$STATE"/grid_*_checkpoint.tar; do [ -f "$f" ] && tar -xf "$f" -C /tmp; done
         echo "copied experiments/results/table1_gpu and the grid checkpoints of $STATE into /tmp/grid"
     fi
-    run $((seconds + 120)) python3 -m simile_jax.cli reproduce --tasks "$task" --methods "$method" \
+    # shellcheck disable=SC2086
+    run $((seconds + 120)) python3 -m simile_jax.cli reproduce --tasks "$task" --methods $methods \
         --demos-dir experiments/demos --out /tmp/grid --max-seconds "$seconds" --checkpoint-without-envs
-    cp /tmp/run.log "/tmp/grid/reproduce_${task}_${method//+/-}_$(date +%H%M%S).log"
+    cp /tmp/run.log "/tmp/grid/reproduce_${task}_$(echo $methods | tr ' +' '_-')_$(date +%H%M%S).log"
     tar -cf "$OUT/grid_results.tar" -C /tmp --exclude checkpoints --exclude policies --exclude tensorboard \
         --transform 's,^grid,table1_gpu,' grid
-    ck=grid/$task/$method/checkpoints
-    last=$(ls /tmp/$ck 2>/dev/null | grep -E '^[0-9]+$' | sort -n | tail -1)
-    # with calls.json beside it: every call's iterations and seconds (checkpoint.write_calls)
-    if [ -n "$last" ]; then tar -cf "$OUT/grid_${task}_${method//+/-}_checkpoint.tar" -C /tmp "$ck/$last" \
-        $( [ -f "/tmp/$ck/calls.json" ] && echo "$ck/calls.json" ); fi
+    for method in $methods; do  # an unfinished run's latest checkpoint (a finished one's is not needed)
+        ck=grid/$task/$method/checkpoints
+        last=$(ls /tmp/$ck 2>/dev/null | grep -E '^[0-9]+$' | sort -n | tail -1)
+        grep -q "\"path\": \"$task/$method\"" /tmp/grid/index.json 2>/dev/null && continue
+        # with calls.json beside it: every call's iterations and seconds (checkpoint.write_calls)
+        if [ -n "$last" ]; then tar -cf "$OUT/grid_${task}_${method//+/-}_checkpoint.tar" -C /tmp "$ck/$last" \
+            $( [ -f "/tmp/$ck/calls.json" ] && echo "$ck/calls.json" ); fi
+    done
     ls -l "$OUT"
     ;;
 E)  # issue 5: a MuJoCo expert by TRPO: bash gpu_batch.sh E TASK SECONDS [ENVS] [ROLLOUT].
