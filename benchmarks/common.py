@@ -6,8 +6,8 @@
 The JSON holds: ``device`` (platform, kind, count), ``versions`` (python, jax, jaxlib, brax, mujoco,
 mujoco-mjx, flax, optax, gymnasium, numpy; ``null`` when not installed), ``command`` (the command
 line), ``date`` (ISO 8601, UTC), ``commit`` (the code's git commit, ``+dirty`` when tracked files
-differ from it; where the checkout has no ``.git``, as on the GPU machine, ``$SIMILE_JAX_COMMIT``
-or ``null``), then ``results`` and any extra keys.
+differ from it; ``$SIMILE_JAX_COMMIT`` when set, as on the GPU machine, whose copy of the tree has
+no ``.git`` or another commit's; ``null`` outside a checkout), then ``results`` and any extra keys.
 """
 
 from __future__ import annotations
@@ -70,13 +70,15 @@ def versions() -> dict[str, str | None]:
 
 def source_commit() -> str | None:
     """The git commit of the code being measured (see the module docstring)."""
+    if os.environ.get("SIMILE_JAX_COMMIT"):
+        return os.environ["SIMILE_JAX_COMMIT"]
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     try:
         head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, check=True)
         dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=root,
                                capture_output=True, text=True, check=True)
     except (OSError, subprocess.CalledProcessError):
-        return os.environ.get("SIMILE_JAX_COMMIT")
+        return None
     return head.stdout.strip() + ("+dirty" if dirty.stdout.strip() else "")
 
 

@@ -31,15 +31,20 @@ METHODS = ("bc", "irl", "irl+simile", "gail", "gail+simile")
 
 
 def device_name(summary: dict) -> str:
-    """'CPU', or the GPU's model ('H100', 'H200') from the run's recorded environment; ', MuJoCo C'
-    added for a run on MuJoCo's C library (`--backend mujoco`)."""
-    device = summary.get("environment", {}).get("device", "?")
-    if device.startswith("cpu"):
-        name = "CPU"
-    else:
-        words = device.split(":", 1)[-1].replace("NVIDIA", "").split()
-        name = words[0] if words else device
-    return name + (", MuJoCo C" if summary.get("backend") == "mujoco" else "")
+    """'CPU', or the GPU's model ('H100', 'H200') from the run's recorded environment; every call's,
+    joined by '+', for a run trained over calls on several kinds ('H100+H200'); ', MuJoCo C' added for
+    a run on MuJoCo's C library (`--backend mujoco`)."""
+    devices = [c["device"] for c in summary.get("calls", [])] or [summary.get("environment", {}).get("device", "?")]
+    names = []
+    for device in devices:
+        if device.startswith("cpu"):
+            name = "CPU"
+        else:
+            words = device.split(":", 1)[-1].replace("NVIDIA", "").split()
+            name = words[0] if words else device
+        if name not in names:
+            names.append(name)
+    return "+".join(names) + (", MuJoCo C" if summary.get("backend") == "mujoco" else "")
 
 
 def mean_action_scores(folder: Path, results) -> dict[tuple[str, str], list[float]]:

@@ -23,8 +23,13 @@ from simile_jax import envs, policy_io
 
 def source_commit() -> str | None:
     """The git commit of the simile_jax source that runs (with "+dirty" if it has uncommitted changes),
-    or None outside a git checkout."""
+    or None outside a git checkout. ``$SIMILE_JAX_COMMIT``, when set, wins: a copy of the tree whose
+    ``.git`` is not the source's (as on the GPU machine) names its commit so."""
+    import os
     import subprocess
+
+    if os.environ.get("SIMILE_JAX_COMMIT"):
+        return os.environ["SIMILE_JAX_COMMIT"]
 
     root = Path(simile_jax.__file__).resolve().parent.parent
     try:

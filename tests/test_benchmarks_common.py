@@ -12,6 +12,7 @@ from benchmarks import common  # noqa: E402
 
 def test_result_file_names_device_versions_command_date_commit_and_xla_flags(tmp_path, monkeypatch):
     monkeypatch.setenv("XLA_FLAGS", "--xla_gpu_enable_command_buffer=")
+    monkeypatch.delenv("SIMILE_JAX_COMMIT", raising=False)
     path = common.write_results(str(tmp_path / "r.json"), [{"x": 1}], config={"a": 2})
     payload = json.loads(Path(path).read_text())
     assert list(payload)[:6] == ["device", "versions", "command", "date", "commit", "xla_flags"]
@@ -22,13 +23,19 @@ def test_result_file_names_device_versions_command_date_commit_and_xla_flags(tmp
         assert payload["commit"].removesuffix("+dirty") == head.stdout.strip()
 
 
-def test_commit_without_git_comes_from_the_environment(monkeypatch):
+def test_commit_named_in_the_environment_wins_over_git(monkeypatch):
+    """$SIMILE_JAX_COMMIT names the commit of a copied tree (the GPU machine's .git is another's or
+    none), in benchmark files and in the library's own result files alike; without it and without
+    git, none."""
+    from simile_jax import outputs
+
+    monkeypatch.setenv("SIMILE_JAX_COMMIT", "abc123")
+    assert common.source_commit() == "abc123" and outputs.source_commit() == "abc123"
+
     def no_git(*args, **kwargs):
         raise FileNotFoundError("git")
 
     monkeypatch.setattr(common.subprocess, "run", no_git)
-    monkeypatch.setenv("SIMILE_JAX_COMMIT", "abc123")
-    assert common.source_commit() == "abc123"
     monkeypatch.delenv("SIMILE_JAX_COMMIT")
     assert common.source_commit() is None
 

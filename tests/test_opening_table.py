@@ -28,6 +28,8 @@ def test_device_names():
     assert opening_table.device_name({"environment": {"device": "gpu:NVIDIA H100 80GB HBM3"}}) == "H100"
     assert opening_table.device_name({"environment": {"device": "gpu:NVIDIA H200"}}) == "H200"
     assert opening_table.device_name({"environment": {"device": "cpu:cpu"}, "backend": "mujoco"}) == "CPU, MuJoCo C"
+    calls = [{"device": "gpu:NVIDIA H100 80GB HBM3"}, {"device": "gpu:NVIDIA H200"}, {"device": "gpu:NVIDIA H200"}]
+    assert opening_table.device_name({"environment": {"device": "gpu:NVIDIA H200"}, "calls": calls}) == "H100+H200"
 
 
 def test_paper_normalized_by_hand():
