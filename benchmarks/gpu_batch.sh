@@ -11,9 +11,11 @@ mkdir -p "$OUT"
 # tars of runs that span device calls and sessions (EX, PI): tracked, so commit them after each call
 STATE=${STATE:-experiments/gpu_state}
 TT="python3 benchmarks/train_throughput.py --iterations 1 --repeats 2"
-# each output line stamped with the time it came (to see where a process's start-up goes)
-run() { local t=$1; shift; echo "$(date +%T) + $*"; timeout "$t" "$@" 2>&1 | grep --line-buffered -v "Failed to import\|^WARNING" \
-        | while IFS= read -r line; do echo "$(date +%T) $line"; done | tee /tmp/run.log | tail -20; }
+# each output line stamped with the time it came (to see where a process's start-up goes), and kept in
+# $OUT/runs.log as it comes: a device command cut off at its limit still brings back how far it got
+run() { local t=$1; shift; echo "$(date +%T) + $*" | tee -a "$OUT/runs.log"
+        timeout "$t" "$@" 2>&1 | grep --line-buffered -v "Failed to import\|^WARNING" \
+        | while IFS= read -r line; do echo "$(date +%T) $line"; done | tee /tmp/run.log | tee -a "$OUT/runs.log" | tail -20; }
 # each of N processes' share of the GPU's memory: GPU_SHARE (default 0.9, this call's share) divided by N
 mem_fraction() { python3 -c "print(round(${GPU_SHARE:-0.9} / $1, 3))"; }
 case "${1:-A}" in
