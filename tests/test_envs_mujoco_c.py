@@ -1,6 +1,7 @@
 """The ``mujoco`` backend (MuJoCo's C library under Brax's env code): episode statistics against MJX's,
-vmapped seeds, a checkpoint round trip, and the errors. Its step-by-step agreement with MJX is in
-`test_envs_mjx.py` (it reuses MJX's compiled programs there); nothing here compiles MJX.
+steps against gymnasium's own envs, vmapped seeds, a checkpoint round trip, and the errors. Its
+step-by-step agreement with MJX is in `test_envs_mjx.py` (it reuses MJX's compiled programs there);
+nothing here compiles MJX.
 """
 
 import types
@@ -22,6 +23,13 @@ FAST_COMPILE = {
 # that ended (benchmarks/results/mujoco_backend_check_cpu_hopper.json, "mjx"; mean, std, count).
 MJX_RANDOM_RETURN = (17.206, 13.477, 2203)
 MJX_RANDOM_LENGTH = (21.357, 10.694, 2203)
+
+
+def _close(actual, expected, tol, what):
+    """|actual - expected| <= tol * max(1, |expected|) everywhere."""
+    actual, expected = np.asarray(actual), np.asarray(expected)
+    bound = tol * np.maximum(1.0, np.abs(expected))
+    assert np.all(np.abs(actual - expected) <= bound), f"{what}: max |diff| {np.abs(actual - expected).max():.3g}"
 
 
 def _random_episodes(env, num_envs, steps, key):
@@ -166,3 +174,46 @@ def test_refusals(monkeypatch, capsys, tmp_path):
     assert cli.main(["train", "--env", "cartpole", "--backend", "mujoco", "--method", "bc", "--demos", "x.npz",
                      "--out", str(tmp_path / "o")]) == 2
     assert "leave backend out" in capsys.readouterr().err
+
+
+# gymnasium's v4 twin of each task, and whether our observation reads the torso height as Brax does
+# (`data.xpos` of the torso, from the start of the last physics step) where gymnasium reads `qpos[1]`.
+GYM_TWINS = {"hopper": ("Hopper-v4", True), "walker2d": ("Walker2d-v4", True), "halfcheetah": ("HalfCheetah-v4", False)}
+
+
+@pytest.mark.parametrize("name", list(GYM_TWINS))
+def test_steps_match_gymnasium_given_our_solver_options(name):
+    """Our task on the C library against gymnasium's own env, from the same state with the same
+    actions, 60 steps (docs/tasks.md says what differs): with gymnasium's model given our solver
+    options (Euler, 4 iterations; it integrates with RK4 and 100), the joint positions (gymnasium's
+    offset by its `init_qpos` minus Brax's `init_q`, the height of the torso's slide joint), the
+    velocities, the observation and the reward agree to float32 rounding, once two readings are
+    Brax's: the torso height in the observation and the forward reward's x both come from
+    `data.xpos`, the kinematics at the start of the last physics step, not from `qpos`."""
+    gymnasium = pytest.importorskip("gymnasium")
+    gym_id, brax_height = GYM_TWINS[name]
+    env = envs.make(name, backend="mujoco")
+    step = jax.jit(env.step)
+    state = jax.jit(env.reset)(jax.random.key(0))
+    theirs = gymnasium.make(gym_id).unwrapped
+    theirs.reset(seed=0)
+    for field in ("integrator", "iterations"):
+        setattr(theirs.model.opt, field, getattr(env.task.physics.model.opt, field))
+    offset = theirs.init_qpos - np.asarray(env.task.brax_env.sys.init_q)
+    physics = state.core.pipeline_state
+    theirs.set_state(np.asarray(physics.q, np.float64) + offset, np.asarray(physics.qd, np.float64))
+    np.testing.assert_allclose(physics.x.pos[0], theirs.data.xpos[1], atol=1e-6)  # the offset is no shift
+    actions = np.random.default_rng(0).uniform(-0.5, 0.5, (60, env.action_size)).astype(np.float32)
+    for t, action in enumerate(actions):
+        state = step(state, jnp.asarray(action))
+        qpos_x, xpos_x = theirs.data.qpos[0], theirs.data.xpos[1][0]
+        obs, reward, terminated, _, _ = theirs.step(action)
+        reward += ((theirs.data.xpos[1][0] - xpos_x) - (theirs.data.qpos[0] - qpos_x)) / theirs.dt
+        if brax_height:
+            obs[0] = theirs.data.xpos[1][2]
+        physics = state.core.pipeline_state
+        assert not terminated and float(state.done) == 0.0, f"{name} ended at step {t}"
+        _close(np.asarray(physics.q) + offset, theirs.data.qpos, 1e-5, f"{name} step {t} q")
+        _close(physics.qd, theirs.data.qvel, 1e-4, f"{name} step {t} qd")
+        _close(state.obs, obs, 1e-4, f"{name} step {t} obs")
+        _close(state.reward, reward, 1e-5, f"{name} step {t} reward")
