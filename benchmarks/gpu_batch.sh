@@ -11,11 +11,41 @@ mkdir -p "$OUT"
 # tars of runs that span device calls and sessions (EX, PI): tracked, so commit them after each call
 STATE=${STATE:-experiments/gpu_state}
 TT="python3 benchmarks/train_throughput.py --iterations 1 --repeats 2"
-# each output line stamped with the time it came (to see where a process's start-up goes), and kept in
-# $OUT/runs.log as it comes: a device command cut off at its limit still brings back how far it got
-run() { local t=$1; shift; echo "$(date +%T) + $*" | tee -a "$OUT/runs.log"
+# each output line stamped with the time it came (to see where a process's start-up goes), kept in
+# $RUNLOG and, as it comes, in $OUT/ under the same name: a device command cut off at its limit still
+# brings back how far it got
+RUNLOG=${RUNLOG:-/tmp/run.log}; LAUNCH=${LAUNCH:-}
+run() { local t=$1 log=$OUT/$(basename "$RUNLOG"); shift; echo "$(date +%T) + $*" | tee -a "$log"
         timeout "$t" "$@" 2>&1 | grep --line-buffered -v "Failed to import\|^WARNING" \
-        | while IFS= read -r line; do echo "$(date +%T) $line"; done | tee /tmp/run.log | tee -a "$OUT/runs.log" | tail -20; }
+        | while IFS= read -r line; do echo "$(date +%T) $line"; done | tee "$RUNLOG" | tee -a "$log" | tail -20; }
+# one call of a MuJoCo grid's `reproduce` (issue 39): grid_call DIR FOLDER TASK "METHODS" SECONDS [ARGS...]
+# runs TASK x METHODS into /tmp/DIR (first copied from experiments/results/FOLDER and the DIR_*_checkpoint.tar
+# of $STATE when /tmp/DIR is absent) until SECONDS, then leaves $OUT/DIR_results.tar (the folder as FOLDER,
+# without checkpoints, policies or TensorBoard) and $OUT/DIR_TASK_METHOD_checkpoint.tar (an unfinished
+# run's latest checkpoint and its calls.json; '+' as '-'). ARGS go to `reproduce`; $LAUNCH prefixes it.
+grid_call() {
+    local dir=$1 folder=$2 task=$3 methods=$4 seconds=$5; shift 5
+    if [ ! -d "/tmp/$dir" ] && [ -f "experiments/results/$folder/index.json" ]; then
+        cp -r "experiments/results/$folder" "/tmp/$dir"
+        for f in "$STATE/${dir}"_*_checkpoint.tar; do [ -f "$f" ] && tar -xf "$f" -C /tmp; done
+        echo "copied experiments/results/$folder and the ${dir}_*_checkpoint.tar of $STATE into /tmp/$dir"
+    fi
+    # shellcheck disable=SC2086
+    run $((seconds + 120)) $LAUNCH python3 -m simile_jax.cli reproduce --tasks "$task" --methods $methods \
+        --demos-dir experiments/demos --out "/tmp/$dir" --max-seconds "$seconds" "$@"
+    mkdir -p "/tmp/$dir"
+    cp "$RUNLOG" "/tmp/$dir/reproduce_${task}_$(echo $methods | tr ' +' '_-')_$(date +%H%M%S).log"
+    tar -cf "$OUT/${dir}_results.tar" -C /tmp --exclude checkpoints --exclude policies --exclude tensorboard \
+        --transform "s,^$dir,$folder," "$dir"
+    for method in $methods; do  # an unfinished run's latest checkpoint (a finished one's is not needed)
+        local ck=$dir/$task/$method/checkpoints last
+        last=$(ls "/tmp/$ck" 2>/dev/null | grep -E '^[0-9]+$' | sort -n | tail -1)
+        grep -q "\"path\": \"$task/$method\"" "/tmp/$dir/index.json" 2>/dev/null && continue
+        # with calls.json beside it: every call's iterations and seconds (checkpoint.write_calls)
+        if [ -n "$last" ]; then tar -cf "$OUT/${dir}_${task}_${method//+/-}_checkpoint.tar" -C /tmp "$ck/$last" \
+            $( [ -f "/tmp/$ck/calls.json" ] && echo "$ck/calls.json" ); fi
+    done
+}
 # each of N processes' share of the GPU's memory: GPU_SHARE (default 0.9, this call's share) divided by N
 mem_fraction() { python3 -c "print(round(${GPU_SHARE:-0.9} / $1, 3))"; }
 case "${1:-A}" in
@@ -146,25 +176,22 @@ R)  # issue 39: one (task, method) of the MuJoCo grid ([full] of experiments/tab
     # (194 MB) are not in the repo: make experiments/demos/humanoid.npz there first
     # (experiments/demos/README.md).
     task=${2:-hopper}; methods=${3:-gail+simile}; seconds=${4:-450}  # METHOD may be several: "gail gail+simile"
-    if [ ! -d /tmp/grid ] && [ -f experiments/results/table1_gpu/index.json ]; then
-        cp -r experiments/results/table1_gpu /tmp/grid
-        for f in "$STATE"/grid_*_checkpoint.tar; do [ -f "$f" ] && tar -xf "$f" -C /tmp; done
-        echo "copied experiments/results/table1_gpu and the grid checkpoints of $STATE into /tmp/grid"
-    fi
-    # shellcheck disable=SC2086
-    run $((seconds + 120)) python3 -m simile_jax.cli reproduce --tasks "$task" --methods $methods \
-        --demos-dir experiments/demos --out /tmp/grid --max-seconds "$seconds" --checkpoint-without-envs
-    cp /tmp/run.log "/tmp/grid/reproduce_${task}_$(echo $methods | tr ' +' '_-')_$(date +%H%M%S).log"
-    tar -cf "$OUT/grid_results.tar" -C /tmp --exclude checkpoints --exclude policies --exclude tensorboard \
-        --transform 's,^grid,table1_gpu,' grid
-    for method in $methods; do  # an unfinished run's latest checkpoint (a finished one's is not needed)
-        ck=grid/$task/$method/checkpoints
-        last=$(ls /tmp/$ck 2>/dev/null | grep -E '^[0-9]+$' | sort -n | tail -1)
-        grep -q "\"path\": \"$task/$method\"" /tmp/grid/index.json 2>/dev/null && continue
-        # with calls.json beside it: every call's iterations and seconds (checkpoint.write_calls)
-        if [ -n "$last" ]; then tar -cf "$OUT/grid_${task}_${method//+/-}_checkpoint.tar" -C /tmp "$ck/$last" \
-            $( [ -f "/tmp/$ck/calls.json" ] && echo "$ck/calls.json" ); fi
-    done
+    grid_call grid table1_gpu "$task" "$methods" "$seconds" --checkpoint-without-envs
+    ls -l "$OUT"
+    ;;
+RC) # issue 39: R on the GPU and, beside it, another grid program on this machine's CPUs with MuJoCo's C
+    # library (JAX on the CPU, cores 2 and up; the GPU's program keeps cores 0-1): bash gpu_batch.sh RC
+    # TASK "METHODS" CTASK "CMETHODS" [SECONDS]. The C half runs in /tmp/gridc, from and back to
+    # experiments/results/table1_gpuhost_mujoco (checkpoints with their env states, a few MB:
+    # gridc_*_checkpoint.tar in $STATE), its lines in $OUT/runc.log; commit both halves' tars as R's.
+    task=${2:-hopper}; methods=${3:-gail+simile}; ctask=${4:-walker2d}; cmethods=${5:-gail}; seconds=${6:-420}
+    pin=; [ "$(nproc)" -ge 4 ] && pin="taskset -c 2-$(( $(nproc) - 1 ))"
+    ( export JAX_PLATFORMS=cpu; RUNLOG=/tmp/runc.log LAUNCH=$pin \
+      grid_call gridc table1_gpuhost_mujoco "$ctask" "$cmethods" "$seconds" --backend mujoco ) > /dev/null 2>&1 &
+    cpu_half=$!
+    grid_call grid table1_gpu "$task" "$methods" "$seconds" --checkpoint-without-envs
+    wait $cpu_half
+    tail -5 "$OUT/runc.log"
     ls -l "$OUT"
     ;;
 E)  # issue 5: a MuJoCo expert by TRPO: bash gpu_batch.sh E TASK SECONDS [ENVS] [ROLLOUT].
