@@ -4,9 +4,10 @@
 
 Each FOLDER is a results folder of `simile-jax reproduce` (its index.json); a (task, method) found in
 several comes from the first that has it. Without folders, DEFAULT_FOLDERS: the GPU grid first
-(issue 39), then its cells run on the CPU's MuJoCo C library, the classic Table 1 and the BC reruns
-against today's demonstrations. A run still going (its `TASK/METHOD/metrics.csv` written, not yet
-in the index) shows as "running" with the iterations it has done.
+(issue 39), then its cells run with MuJoCo's C library (on our CPU, then on the GPU machine's
+CPUs), the classic Table 1 and the BC reruns against today's demonstrations. A run still going
+(its `TASK/METHOD/metrics.csv` written, not yet in the index) shows as "running" with the
+iterations it has done.
 The `[mjx_cpu]` rows (a CPU budget, not the protocol) are left out on purpose.
 
 A cell: our normalised score ((score - random) / (expert - random), with our expert's and random
@@ -25,7 +26,8 @@ from pathlib import Path
 from simile_jax import report
 
 RESULTS = Path(__file__).resolve().parent / "results"
-DEFAULT_FOLDERS = ("table1_gpu", "table1_cpu_mujoco", "table1", "table1_bc_cpu_new_experts", "table1_walker2d_bc_cpu")
+DEFAULT_FOLDERS = ("table1_gpu", "table1_cpu_mujoco", "table1_gpuhost_mujoco", "table1", "table1_bc_cpu_new_experts",
+                   "table1_walker2d_bc_cpu")
 TASKS = ("cartpole", "acrobot", "mountaincar", "hopper", "walker2d", "halfcheetah", "ant", "humanoid")
 METHODS = ("bc", "irl", "irl+simile", "gail", "gail+simile")
 
