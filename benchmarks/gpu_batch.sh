@@ -19,31 +19,33 @@ run() { local t=$1 log=$OUT/$(basename "$RUNLOG"); shift; echo "$(date +%T) + $*
         timeout "$t" "$@" 2>&1 | grep --line-buffered -v "Failed to import\|^WARNING" \
         | while IFS= read -r line; do echo "$(date +%T) $line"; done | tee "$RUNLOG" | tee -a "$log" | tail -20; }
 # one call of a MuJoCo grid's `reproduce` (issue 39): grid_call DIR FOLDER TASK "METHODS" SECONDS [ARGS...]
-# runs TASK x METHODS into /tmp/DIR (first copied from experiments/results/FOLDER and the DIR_*_checkpoint.tar
-# of $STATE when /tmp/DIR is absent) until SECONDS, then leaves $OUT/DIR_results.tar (the folder as FOLDER,
-# without checkpoints, policies or TensorBoard) and $OUT/DIR_TASK_METHOD_checkpoint.tar (an unfinished
-# run's latest checkpoint and its calls.json; '+' as '-'). ARGS go to `reproduce`; $LAUNCH prefixes it.
+# runs TASK x METHODS into $GRID_TMP/DIR (GRID_TMP=/tmp; first copied from experiments/results/FOLDER and
+# the DIR_*_checkpoint.tar of $STATE when it is absent) until SECONDS, then leaves $OUT/DIR_results.tar
+# (the folder as FOLDER, without checkpoints, policies or TensorBoard) and $OUT/DIR_TASK_METHOD_checkpoint.tar
+# (an unfinished run's latest checkpoint and its calls.json; '+' as '-'). ARGS go to `reproduce`; $LAUNCH
+# prefixes it. tests/test_gpu_batch.py runs it with a stand-in for `python3`.
+GRID_TMP=${GRID_TMP:-/tmp}
 grid_call() {
     local dir=$1 folder=$2 task=$3 methods=$4 seconds=$5; shift 5
-    if [ ! -d "/tmp/$dir" ] && [ -f "experiments/results/$folder/index.json" ]; then
-        cp -r "experiments/results/$folder" "/tmp/$dir"
-        for f in "$STATE/${dir}"_*_checkpoint.tar; do [ -f "$f" ] && tar -xf "$f" -C /tmp; done
-        echo "copied experiments/results/$folder and the ${dir}_*_checkpoint.tar of $STATE into /tmp/$dir"
+    if [ ! -d "$GRID_TMP/$dir" ] && [ -f "experiments/results/$folder/index.json" ]; then
+        cp -r "experiments/results/$folder" "$GRID_TMP/$dir"
+        for f in "$STATE/${dir}"_*_checkpoint.tar; do [ -f "$f" ] && tar -xf "$f" -C "$GRID_TMP"; done
+        echo "copied experiments/results/$folder and the ${dir}_*_checkpoint.tar of $STATE into $GRID_TMP/$dir"
     fi
     # shellcheck disable=SC2086
     run $((seconds + 120)) $LAUNCH python3 -m simile_jax.cli reproduce --tasks "$task" --methods $methods \
-        --demos-dir experiments/demos --out "/tmp/$dir" --max-seconds "$seconds" "$@"
-    mkdir -p "/tmp/$dir"
-    cp "$RUNLOG" "/tmp/$dir/reproduce_${task}_$(echo $methods | tr ' +' '_-')_$(date +%H%M%S).log"
-    tar -cf "$OUT/${dir}_results.tar" -C /tmp --exclude checkpoints --exclude policies --exclude tensorboard \
+        --demos-dir experiments/demos --out "$GRID_TMP/$dir" --max-seconds "$seconds" "$@"
+    mkdir -p "$GRID_TMP/$dir"
+    cp "$RUNLOG" "$GRID_TMP/$dir/reproduce_${task}_$(echo $methods | tr ' +' '_-')_$(date +%H%M%S).log"
+    tar -cf "$OUT/${dir}_results.tar" -C "$GRID_TMP" --exclude checkpoints --exclude policies --exclude tensorboard \
         --transform "s,^$dir,$folder," "$dir"
     for method in $methods; do  # an unfinished run's latest checkpoint (a finished one's is not needed)
         local ck=$dir/$task/$method/checkpoints last
-        last=$(ls "/tmp/$ck" 2>/dev/null | grep -E '^[0-9]+$' | sort -n | tail -1)
-        grep -q "\"path\": \"$task/$method\"" "/tmp/$dir/index.json" 2>/dev/null && continue
+        last=$(ls "$GRID_TMP/$ck" 2>/dev/null | grep -E '^[0-9]+$' | sort -n | tail -1)
+        grep -q "\"path\": \"$task/$method\"" "$GRID_TMP/$dir/index.json" 2>/dev/null && continue
         # with calls.json beside it: every call's iterations and seconds (checkpoint.write_calls)
-        if [ -n "$last" ]; then tar -cf "$OUT/${dir}_${task}_${method//+/-}_checkpoint.tar" -C /tmp "$ck/$last" \
-            $( [ -f "/tmp/$ck/calls.json" ] && echo "$ck/calls.json" ); fi
+        if [ -n "$last" ]; then tar -cf "$OUT/${dir}_${task}_${method//+/-}_checkpoint.tar" -C "$GRID_TMP" "$ck/$last" \
+            $( [ -f "$GRID_TMP/$ck/calls.json" ] && echo "$ck/calls.json" ); fi
     done
 }
 # each of N processes' share of the GPU's memory: GPU_SHARE (default 0.9, this call's share) divided by N
