@@ -739,6 +739,7 @@ def cmd_reproduce(args) -> None:
 
     grid = reproduce.load_grid(Path(args.grid) if args.grid else reproduce.DEFAULT_GRID, args.section)
     grid = reproduce.select(grid, args.tasks, args.methods, args.seeds)
+    reproduce.check_backend(args.backend)  # before anything is written
     from simile_jax import outputs
 
     outputs.writable_folder(args.out)

@@ -244,6 +244,12 @@ def _write_index(root: Path, runs: list[dict]) -> None:
 OutOfTime = runner.OutOfTime
 
 
+def check_backend(backend: str | None) -> None:
+    """ValueError naming the valid backends unless `backend` is None or one of `envs.BACKENDS`."""
+    if backend is not None and backend not in envs.BACKENDS:
+        raise ValueError(f"unknown backend {backend!r}; valid backends: {', '.join(envs.BACKENDS)}")
+
+
 def _task_backend(task: str, backend: str | None) -> str | None:
     """The physics backend a MuJoCo task runs with (`envs.DEFAULT_BACKEND` for None); None for a classic task."""
     if _family(task) == "classic":
@@ -289,8 +295,7 @@ def reproduce(grid: Grid, root: Path, demos_dir: Path | None = None, seed: int =
     have none and ignore it. The index records it, and a run finished or checkpointed with another is
     refused, not mixed.
     """
-    if backend is not None and backend not in envs.BACKENDS:
-        raise ValueError(f"unknown backend {backend!r}; valid backends: {', '.join(envs.BACKENDS)}")
+    check_backend(backend)
     if max_seconds is not None and not max_seconds > 0:
         raise ValueError(f"max_seconds must be > 0, got {max_seconds}")
     deadline = None if max_seconds is None else time.time() + max_seconds

@@ -320,3 +320,6 @@ def test_backend_reaches_the_mujoco_tasks_and_a_run_of_another_backend_is_refuse
                                                                     "mujoco"))
     with pytest.raises(ValueError, match="unknown backend 'c'"):
         reproduce.reproduce(grid, tmp_path / "other", backend="c")
+    assert cli.main(["reproduce", "--grid", str(path), "--section", "g", "--out", str(tmp_path / "other"),
+                     "--backend", "c"]) == 2
+    assert not (tmp_path / "other").exists()
