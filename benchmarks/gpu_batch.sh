@@ -186,7 +186,9 @@ RC) # issue 39: R on the GPU and, beside it, another grid program on this machin
     # TASK "METHODS" CTASK "CMETHODS" [SECONDS]. The C half runs in /tmp/gridc, from and back to
     # experiments/results/table1_gpuhost_mujoco (checkpoints with their env states, a few MB:
     # gridc_*_checkpoint.tar in $STATE), its lines in $OUT/runc.log; commit both halves' tars as R's.
-    task=${2:-hopper}; methods=${3:-gail+simile}; ctask=${4:-walker2d}; cmethods=${5:-gail}; seconds=${6:-420}
+    # Each half stops after the block that passes S, so S plus the slower half's block and start-up
+    # (about 150 s) must fit the command's limit.
+    task=${2:-hopper}; methods=${3:-gail+simile}; ctask=${4:-halfcheetah}; cmethods=${5:-gail}; seconds=${6:-380}
     pin=; [ "$(nproc)" -ge 4 ] && pin="taskset -c 2-$(( $(nproc) - 1 ))"
     ( export JAX_PLATFORMS=cpu; RUNLOG=/tmp/runc.log LAUNCH=$pin \
       grid_call gridc table1_gpuhost_mujoco "$ctask" "$cmethods" "$seconds" --backend mujoco ) > /dev/null 2>&1 &
