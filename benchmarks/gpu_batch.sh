@@ -32,6 +32,10 @@ grid_call() {
         for f in "$STATE/${dir}"_*_checkpoint.tar; do [ -f "$f" ] && tar -xf "$f" -C "$GRID_TMP"; done
         echo "copied experiments/results/$folder and the ${dir}_*_checkpoint.tar of $STATE into $GRID_TMP/$dir"
     fi
+    if [ "$task" = humanoid ] && [ ! -f experiments/demos/humanoid.npz ]; then  # 194 MB, not in git
+        run 400 $LAUNCH python3 -m simile_jax.cli demos --env humanoid --expert simile_jax/assets/experts/humanoid \
+            --trajectories 240 --out experiments/demos/humanoid.npz
+    fi
     # shellcheck disable=SC2086
     run $((seconds + 120)) $LAUNCH python3 -m simile_jax.cli reproduce --tasks "$task" --methods $methods \
         --demos-dir experiments/demos --out "$GRID_TMP/$dir" --max-seconds "$seconds" "$@"
@@ -175,8 +179,8 @@ R)  # issue 39: one (task, method) of the MuJoCo grid ([full] of experiments/tab
     # experiments/gpu_state/, and commit both (the tar leaves once its run is finished). A machine
     # without /tmp/grid starts from experiments/results/table1_gpu/ and the grid_*_checkpoint.tar there;
     # on the same warm machine the same command goes on from /tmp/grid. Humanoid's demonstrations
-    # (194 MB) are not in the repo: make experiments/demos/humanoid.npz there first
-    # (experiments/demos/README.md).
+    # (194 MB) are not in the repo: grid_call makes experiments/demos/humanoid.npz there first
+    # (experiments/demos/README.md), which the call's S does not count.
     task=${2:-hopper}; methods=${3:-gail+simile}; seconds=${4:-450}  # METHOD may be several: "gail gail+simile"
     grid_call grid table1_gpu "$task" "$methods" "$seconds" --checkpoint-without-envs
     ls -l "$OUT"
