@@ -12,7 +12,8 @@ The `[mjx_cpu]` rows (a CPU budget, not the protocol) are left out on purpose.
 
 A cell: our normalised score ((score - random) / (expert - random), with our expert's and random
 policy's returns on our task) as the mean over seeds +- the half-width of the 95% Student t interval
-over seeds; the paper's Table 1 normalised by its own expert and random rows; the folder and the
+over seeds, and in brackets the final return's mean +- std over seeds (each seed's mean over its
+evaluation episodes); the paper's Table 1 normalised by its own expert and random rows; the folder and the
 device of the run. BC cells add the mean-action score (the policy's mean action instead of a sample).
 """
 
@@ -108,10 +109,12 @@ def cell(task: str, method: str, found, going=None) -> str:
     summary, folder = found[(task, method)]
     values = summary["normalized_score"]["values"]
     mean, half = report.confidence_interval(values)
-    ours = f"**{mean:.3f}** +- {half:.3f}"
+    returns = summary["final_return"]
+    extra = [f"return {returns['mean']:,.0f} +- {returns['std']:,.0f}"]
     mean_action = summary.get("normalized_score_mean_action")
     if mean_action:
-        ours += f" (mean action {report.confidence_interval(mean_action['values'])[0]:.3f})"
+        extra.append(f"mean action {report.confidence_interval(mean_action['values'])[0]:.3f}")
+    ours = f"**{mean:.3f}** +- {half:.3f} ({'; '.join(extra)})"
     return f"{ours}; {paper_s}; `{folder}`, {device_name(summary)}, {len(values)} seeds"
 
 

@@ -48,8 +48,9 @@ def test_first_folder_wins_and_missing_cells_say_so(tmp_path):
     found = opening_table.collect([gpu, cpu])
     text = opening_table.table(found)
     # mean 0.6, sample std 0.1, t(0.975, 2) = 4.3027: half-width 4.3027 * 0.1 / sqrt(3) = 0.248
-    assert "| hopper | **0.300** +- 1.271 (mean action 0.800); paper 0.947; `cpu`, CPU, 2 seeds |" in text
-    assert "**0.600** +- 0.248; paper 0.997; `grid`, H200, 3 seeds" in text
+    bc = "| hopper | **0.300** +- 1.271 (return 0 +- 0; mean action 0.800); paper 0.947; `cpu`, CPU, 2 seeds |"
+    assert bc in text
+    assert "**0.600** +- 0.248 (return 0 +- 0); paper 0.997; `grid`, H200, 3 seeds" in text
     assert "| cartpole | not run; paper 0.874 |" in text
     assert text.count("\n") == 9  # header, rule, 8 tasks
 
