@@ -44,9 +44,9 @@ grid_call() {
     tar -cf "$OUT/${dir}_results.tar" -C "$GRID_TMP" --exclude checkpoints --exclude policies --exclude tensorboard \
         --transform "s,^$dir,$folder," "$dir"
     for method in $methods; do  # an unfinished run's latest checkpoint (a finished one's is not needed)
+        grep -q "\"path\": \"$task/$method\"" "$GRID_TMP/$dir/index.json" 2>/dev/null && continue
         local ck=$dir/$task/$method/checkpoints last
         last=$(ls "$GRID_TMP/$ck" 2>/dev/null | grep -E '^[0-9]+$' | sort -n | tail -1)
-        grep -q "\"path\": \"$task/$method\"" "$GRID_TMP/$dir/index.json" 2>/dev/null && continue
         # with calls.json beside it: every call's iterations and seconds (checkpoint.write_calls)
         if [ -n "$last" ]; then tar -cf "$OUT/${dir}_${task}_${method//+/-}_checkpoint.tar" -C "$GRID_TMP" "$ck/$last" \
             $( [ -f "$GRID_TMP/$ck/calls.json" ] && echo "$ck/calls.json" ); fi

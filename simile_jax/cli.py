@@ -739,9 +739,9 @@ def cmd_reproduce(args) -> None:
 
     grid = reproduce.load_grid(Path(args.grid) if args.grid else reproduce.DEFAULT_GRID, args.section)
     grid = reproduce.select(grid, args.tasks, args.methods, args.seeds)
-    reproduce.check_backend(args.backend)  # before anything is written
-    from simile_jax import outputs
+    from simile_jax import envs, outputs
 
+    envs.check_backend(args.backend)  # before anything is written
     outputs.writable_folder(args.out)
     args.session.log(f"reproduce [{args.section}] into {args.out}: {', '.join(grid.tasks)} x "
                      f"{', '.join(grid.methods)}")

@@ -244,12 +244,6 @@ def _write_index(root: Path, runs: list[dict]) -> None:
 OutOfTime = runner.OutOfTime
 
 
-def check_backend(backend: str | None) -> None:
-    """ValueError naming the valid backends unless `backend` is None or one of `envs.BACKENDS`."""
-    if backend is not None and backend not in envs.BACKENDS:
-        raise ValueError(f"unknown backend {backend!r}; valid backends: {', '.join(envs.BACKENDS)}")
-
-
 def _task_backend(task: str, backend: str | None) -> str | None:
     """The physics backend a MuJoCo task runs with (`envs.DEFAULT_BACKEND` for None); None for a classic task."""
     if _family(task) == "classic":
@@ -262,8 +256,9 @@ def _run_request(grid: Grid, task: str, seed: int, demos_file: Path, backend: st
     overrides = {key: getattr(grid, key)[task] for key in OVERRIDES if task in getattr(grid, key)}
     request = {"seeds": grid.seeds[task], "seed": seed, "demos_sha256": checkpoint.file_sha256(demos_file),
                "overrides": overrides}
-    if _family(task) != "classic":
-        request["backend"] = _task_backend(task, backend)
+    task_backend = _task_backend(task, backend)
+    if task_backend is not None:
+        request["backend"] = task_backend
     return request
 
 
@@ -295,7 +290,7 @@ def reproduce(grid: Grid, root: Path, demos_dir: Path | None = None, seed: int =
     have none and ignore it. The index records it, and a run finished or checkpointed with another is
     refused, not mixed.
     """
-    check_backend(backend)
+    envs.check_backend(backend)
     if max_seconds is not None and not max_seconds > 0:
         raise ValueError(f"max_seconds must be > 0, got {max_seconds}")
     deadline = None if max_seconds is None else time.time() + max_seconds

@@ -11,6 +11,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from tolerance import assert_close
 
 from simile_jax import envs
 from simile_jax.envs import mujoco_c
@@ -50,12 +51,6 @@ def _as_mujoco(state):
     return state.replace(core=state.core.replace(pipeline_state=physics))
 
 
-def _close(actual, expected, tol, what):
-    actual, expected = np.asarray(actual), np.asarray(expected)
-    bound = tol * np.maximum(1.0, np.abs(expected))
-    assert np.all(np.abs(actual - expected) <= bound), f"{what}: max |diff| {np.abs(actual - expected).max():.3g}"
-
-
 def _check_mujoco_backend(name, keys, actions, mjx_states):
     """The mujoco backend's reset and steps against MJX's (`mjx_states`: reset, then one per action)."""
     env = envs.make(name, episode_length=2, backend="mujoco")
@@ -70,11 +65,11 @@ def _check_mujoco_backend(name, keys, actions, mjx_states):
         want = mjx_states[t + 1]
         got = vstep(_as_mujoco(mjx_states[t]), action)
         for field in ("obs", "final_obs", "reward"):
-            _close(getattr(got, field), getattr(want, field), ONE_STEP_TOL, f"{name} step {t} {field}")
+            assert_close(getattr(got, field), getattr(want, field), ONE_STEP_TOL, f"{name} step {t} {field}")
         for field in ("done", "truncation", "step_count", "last_length"):
             np.testing.assert_array_equal(getattr(got, field), getattr(want, field))
         free = vstep(free, action)
-        _close(free.final_obs, want.final_obs, FREE_RUN_TOL, f"{name} free-running step {t}")
+        assert_close(free.final_obs, want.final_obs, FREE_RUN_TOL, f"{name} free-running step {t}")
         np.testing.assert_array_equal(free.done, want.done)
 
 

@@ -10,6 +10,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from tolerance import assert_close
 
 from simile_jax import checkpoint, cli, envs, outputs, runner, train
 
@@ -23,13 +24,6 @@ FAST_COMPILE = {
 # that ended (benchmarks/results/mujoco_backend_check_cpu_hopper.json, "mjx"; mean, std, count).
 MJX_RANDOM_RETURN = (17.206, 13.477, 2203)
 MJX_RANDOM_LENGTH = (21.357, 10.694, 2203)
-
-
-def _close(actual, expected, tol, what):
-    """|actual - expected| <= tol * max(1, |expected|) everywhere."""
-    actual, expected = np.asarray(actual), np.asarray(expected)
-    bound = tol * np.maximum(1.0, np.abs(expected))
-    assert np.all(np.abs(actual - expected) <= bound), f"{what}: max |diff| {np.abs(actual - expected).max():.3g}"
 
 
 def _random_episodes(env, num_envs, steps, key):
@@ -213,7 +207,7 @@ def test_steps_match_gymnasium_given_our_solver_options(name):
             obs[0] = theirs.data.xpos[1][2]
         physics = state.core.pipeline_state
         assert not terminated and float(state.done) == 0.0, f"{name} ended at step {t}"
-        _close(np.asarray(physics.q) + offset, theirs.data.qpos, 1e-5, f"{name} step {t} q")
-        _close(physics.qd, theirs.data.qvel, 1e-4, f"{name} step {t} qd")
-        _close(state.obs, obs, 1e-4, f"{name} step {t} obs")
-        _close(state.reward, reward, 1e-5, f"{name} step {t} reward")
+        assert_close(np.asarray(physics.q) + offset, theirs.data.qpos, 1e-5, f"{name} step {t} q")
+        assert_close(physics.qd, theirs.data.qvel, 1e-4, f"{name} step {t} qd")
+        assert_close(state.obs, obs, 1e-4, f"{name} step {t} obs")
+        assert_close(state.reward, reward, 1e-5, f"{name} step {t} reward")

@@ -26,8 +26,8 @@ from simile_jax.envs import classic
 from simile_jax.envs.base import Env, EnvState, PartialObservation, Task, step_batch
 
 __all__ = ["NAMES", "CLASSIC_NAMES", "MJX_NAMES", "BACKENDS", "PO_NAMES", "PO_KEEP", "CPU_BATCH_CHUNK", "make",
-           "backend_of", "full_env", "override_names", "step_batch", "Env", "EnvState", "PartialObservation", "Task",
-           "to_gymnasium"]
+           "check_backend", "backend_of", "full_env", "override_names", "step_batch", "Env", "EnvState",
+           "PartialObservation", "Task", "to_gymnasium"]
 
 CLASSIC_NAMES = ("cartpole", "acrobot", "mountaincar")
 MJX_NAMES = ("ant", "halfcheetah", "hopper", "humanoid", "walker2d")
@@ -93,9 +93,8 @@ def make(name: str, cpu_batch_chunk: int | None | str = _AUTO, backend: str | No
     if base in CLASSIC_NAMES and backend is not None:
         raise ValueError(f"{name!r} is a classic control task in pure JAX, with no physics backend to choose; "
                          f"leave backend out (it applies to {', '.join(MJX_NAMES)})")
+    check_backend(backend, name)
     backend = DEFAULT_BACKEND if backend is None else backend
-    if backend not in BACKENDS:
-        raise ValueError(f"unknown backend {backend!r} for {name!r}; valid backends: {', '.join(BACKENDS)}")
     valid = override_names(name)
     unknown = [k for k in overrides if k not in valid]
     if unknown:
@@ -119,6 +118,14 @@ def make(name: str, cpu_batch_chunk: int | None | str = _AUTO, backend: str | No
     if cpu_batch_chunk == _AUTO:
         cpu_batch_chunk = CPU_BATCH_CHUNK.get(base) if backend == "mjx" else None
     return Env(task, episode_length, cpu_batch_chunk)
+
+
+def check_backend(backend: str | None, name: str | None = None) -> None:
+    """ValueError naming the valid backends unless ``backend`` is None (the default) or one of
+    `BACKENDS`; ``name``: the task it was asked for, for the message."""
+    if backend is not None and backend not in BACKENDS:
+        where = "" if name is None else f" for {name!r}"
+        raise ValueError(f"unknown backend {backend!r}{where}; valid backends: {', '.join(BACKENDS)}")
 
 
 def backend_of(env: Env) -> str | None:
